@@ -1,0 +1,62 @@
+# Defaults of the explorer node: every parameter of the core schema (core/config.py), written as
+# flat dotted names under ros__parameters. The node declares exactly these names, with these
+# defaults; an invalid value is refused at start with a message naming it.
+#   ros2 run frontier_tree_explorer explorer --ros-args --params-file config/default.yaml
+# Arrays must be written with floats (0.0, not 0): rcl reads a YAML sequence as one type.
+explorer:
+  ros__parameters:
+    # P3-DX body and motion limits
+    robot.radius: 0.27                # circumscribed radius [m]
+    robot.inflation_margin: 0.08      # extra clearance from obstacles when planning [m]
+    robot.max_linear_speed: 0.4       # [m/s] (P3-DX top speed 1.2)
+    robot.max_angular_speed: 1.0      # [rad/s]
+    robot.max_linear_accel: 0.5       # [m/s^2]
+    robot.max_angular_accel: 1.5      # [rad/s^2]
+    # the two scanners: mounting poses [x m, y m, theta rad] in the robot frame
+    scan.front_mount: [0.13, 0.0, 0.0]
+    scan.rear_mount: [-0.13, 0.0, 3.141592653589793]
+    scan.max_range: 8.0               # readings beyond are not points [m]
+    scan.clear_out_of_range: false    # an out-of-range reading clears free space to max_range
+    # local log-odds grids (paper 3.1)
+    grid.resolution: 0.05             # [m]
+    grid.margin: 1.0                  # local grid half-side = scan.max_range + margin [m]
+    grid.log_odds_occupied: 0.85
+    grid.log_odds_free: -0.4
+    grid.log_odds_min: -4.0
+    grid.log_odds_max: 4.0
+    grid.occupied_probability: 0.65
+    grid.free_probability: 0.35
+    # frontier nodes (polar histogram)
+    frontier.bin_width_deg: 5.0       # [deg]
+    frontier.min_group_cells: 8
+    frontier.standoff: 0.5            # [m]
+    # loop closing (paper 3.2)
+    loop_closing.max_bhattacharyya: 0.12
+    loop_closing.min_matching_ratio: 0.85
+    loop_closing.correspondence_distance: 0.1   # [m]
+    loop_closing.voxel_pyramid: [0.5, 0.25, 0.1, 0.05]   # [m], coarse to fine
+    loop_closing.max_candidates: 5
+    loop_closing.max_candidate_distance: 4.0    # [m]
+    # explored-known test (eq. 5)
+    known.entropy_window: 7           # [cells], odd
+    known.entropy_limit: 5.0          # [nats]
+    # odometry noise model (covariance of actual edges)
+    odometry_noise.translation_per_m: 0.03
+    odometry_noise.rotation_per_m: 0.01
+    odometry_noise.rotation_per_rad: 0.03
+    # target selection
+    explore.strategy: bfs             # bfs | dfs | nearest
+    explore.max_steps: 400
+    explore.potential_scale: 3.0
+    explore.gain_scale: 1.0
+    explore.min_frontier_size: 0.75   # [m]
+    # the node itself
+    node.cmd_vel_type: twist          # twist | twist_stamped
+    node.goals_only: false            # only publish goal_pose and wait for arrival (Nav2)
+    node.sensor_timeout: 0.5          # zero velocity when a scan or odometry is older [s]
+    node.collision_distance: 0.35     # stop and replan when an obstacle is this near ahead [m]
+    node.goal_tolerance: 0.15         # [m]
+    node.status_period: 2.0           # progress log and status rate [s]
+    node.output_dir: exploration_output
+    node.frame_id: map
+    node.autostart: true

@@ -1,0 +1,1 @@
+"""The ROS-free core: geometry, scans, grids, frontiers, planning, matching, tree, strategies."""

@@ -1,0 +1,850 @@
+"""The ``Explorer`` facade: one decision step per arrival at a node (Fig. 2).
+
+``Explorer.step(observation)`` is what the headless simulator, the ROS node and the bag replay all
+call. At each arrival it (1) registers the visit: the actual edge ``Edge+`` from the node the robot
+left, the local grid and the point cloud of a new node; (2) finds frontiers on the local map that
+are frontiers on the map merged with the parent's and previous node's maps too (Fig. 1), groups
+them with the polar histogram and adds one child node per group, with ``Edge-`` to the parent and
+between siblings; (3) detects loop closing (accidental: histogram search + ICP over all stored
+clouds; induced: on a planned return to the parent, ICP against the parent's cloud), corrects the
+actual edges around the loop with the IEKF (eq. 4) and merges the loop nodes' local maps; (4)
+marks children that now lie in known space as explored (eq. 5); (5) chooses the next target with
+the configured strategy (BFS, DFS, or the nearest-frontier baseline) and plans a path to it over
+the local maps along the tree's edges.
+
+Frames: every visited node has its own frame, the robot's pose when it first arrived there. The
+explorer keeps the robot's pose in the current node's frame (``robot_in_node``), moved by the
+odometry between steps. Poses of nodes in the root's frame are composed from the actual edges
+(preferring corrected, low-covariance ones). Paths handed out are in the odometry frame of the
+observation, so a follower can track them with odometry alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import logging
+import math
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from frontier_tree_explorer.core import frontiers as fr
+from frontier_tree_explorer.core import planning
+from frontier_tree_explorer.core import scan_matching as sm
+from frontier_tree_explorer.core.config import ExplorerConfig
+from frontier_tree_explorer.core.errors import ScanMatchError
+from frontier_tree_explorer.core.geometry import (
+    compose,
+    inverse,
+    relative,
+    transform_points,
+    wrap_angle,
+)
+from frontier_tree_explorer.core.grid import FREE, LocalGrid, merge_grids
+from frontier_tree_explorer.core.iekf import correct_loop
+from frontier_tree_explorer.core.odometry import edge_covariance
+from frontier_tree_explorer.core.strategies import (
+    TargetChoice,
+    get_strategy,
+    select_nearest_frontier,
+)
+from frontier_tree_explorer.core.tree import FrontierTree
+
+LOG = logging.getLogger(__name__)
+
+# A new frontier group whose representative lies this close to a node that is still unexplored
+# is the same frontier seen again: it is not registered twice [m].
+DUPLICATE_NODE_DISTANCE = 1.0
+# A* first searches a window around start and goal of this margin; the whole grid only if that
+# fails (paths between nearby nodes rarely leave such a window) [m].
+PLAN_WINDOW_MARGIN = 3.0
+# A revisit target (induced loop closing) is reached within this distance of the parent [m].
+PASSIVE_ARRIVAL_DISTANCE = 1.0
+
+
+@dataclasses.dataclass
+class Observation:
+    """What the robot senses on arrival: one 360 degree cloud and the odometry pose."""
+
+    cloud: NDArray[np.float64]  # (N, 2) points in the robot frame [m]
+    free_endpoints: NDArray[np.float64]  # (M, 2) max-range beam ends in the robot frame [m]
+    odom_pose: NDArray[np.float64]  # (3,) robot pose in the odometry frame
+    stamp: float = 0.0  # [s]
+    passive: bool = False  # replay: the robot did not follow the explorer's decisions
+
+
+@dataclasses.dataclass
+class LoopClosure:
+    """One accepted loop closing: the revisited ``node`` and the observation ``z``."""
+
+    kind: str  # 'accidental' | 'induced'
+    node: int  # the revisited node i
+    current: int  # the node the robot had just reached (i'), or the node it came from (induced)
+    z: NDArray[np.float64]  # (3,) robot pose in node i's frame from scan matching
+    matching_ratio: float
+    step: int
+    residual_before: NDArray[np.float64]  # (3,) h(tr) of eq. 4 before the IEKF update
+
+
+@dataclasses.dataclass
+class Decision:
+    """The explorer's answer to one step."""
+
+    complete: bool
+    target_node: int | None
+    reason: str  # the strategy's reason, 'complete', 'max_steps', ...
+    path: NDArray[np.float64]  # (K, 2) waypoints in the odometry frame [m]
+    goal_pose: NDArray[np.float64] | None  # (3,) target pose in the odometry frame
+    path_length_m: float  # A* length of the planned path [m]
+    current_node: int | None
+    new_nodes: list[int]
+    loop_closure: LoopClosure | None
+    decision_time_ms: float
+
+
+@dataclasses.dataclass
+class _Plan:
+    points: NDArray[np.float64]  # (K, 2) in the current node's frame [m]
+    length_m: float
+
+
+class Explorer:
+    """Local map-based exploration with a frontier tree (Ryu & Chung 2015)."""
+
+    def __init__(self, config: ExplorerConfig | None = None) -> None:
+        """Create an explorer with ``config`` (the defaults when None)."""
+        self.config = config or ExplorerConfig()
+        self.tree = FrontierTree()
+        self.loop_closures: list[LoopClosure] = []
+        self.induced_failures = 0
+        self.unreachable_targets = 0
+        self.local_maps_per_step: list[int] = []
+        self.steps = 0
+        self.complete = False
+        self._grids: dict[int, LocalGrid] = {}
+        self._histograms: dict[int, NDArray[np.float64]] = {}
+        self._current: int | None = None
+        self._robot_in_node = np.zeros(3)
+        self._odom_at_step: NDArray[np.float64] | None = None
+        self._target: TargetChoice | None = None
+        self._planned_length = 0.0
+        self._blocked = False
+        self._pose_cache: dict[int, NDArray[np.float64]] | None = None
+        self._traversable_cache: dict[int, NDArray[np.bool_]] = {}
+        self._strategy = (
+            None if self.config.explore.strategy == 'nearest'
+            else get_strategy(self.config.explore.strategy)
+        )
+        self._nearest = _NearestFrontier(self.config) if self._strategy is None else None
+
+    # ------------------------------------------------------------------ public API
+
+    def step(self, obs: Observation) -> Decision:
+        """Register the arrival described by ``obs`` and return the next target and path."""
+        t0 = time.perf_counter()
+        self.steps += 1
+        if self.steps > self.config.explore.max_steps:
+            LOG.warning('stopping: %d decision steps reached', self.config.explore.max_steps)
+            return self._finish('max_steps', t0, complete=False, obs=obs)
+        if self._nearest is not None:
+            decision = self._nearest.step(obs, t0)
+            self.local_maps_per_step.append(1)
+            self.complete = decision.complete
+            return decision
+        closure, new_nodes = self._register_arrival(obs)
+        self._odom_at_step = np.asarray(obs.odom_pose, dtype=float).copy()
+        self._blocked = False
+        self.local_maps_per_step.append(len(self.tree.maps))
+        return self._decide(obs, t0, closure, new_nodes)
+
+    def report_unreachable(self) -> None:
+        """Tell the explorer the robot could not reach the last target (blocked on approach)."""
+        if self._nearest is not None:
+            self._nearest.report_unreachable()
+            self.unreachable_targets = self._nearest.unreachable
+            return
+        if self._target is not None:
+            target = self._target.node
+            if not self._target.revisit:
+                self.tree.mark_explored(target, 'unreachable')
+                self.unreachable_targets += 1
+                LOG.info('node %d marked unreachable (blocked on approach)', target)
+            else:
+                self.tree.mark_induced_attempt(target)
+        self._blocked = True
+
+    def node_poses(self) -> dict[int, NDArray[np.float64]]:
+        """Return the estimated pose (3,) of every node in the root node's frame."""
+        if self._nearest is not None:
+            return self._nearest.goal_poses()
+        return dict(self._poses())
+
+    def global_map(self) -> LocalGrid:
+        """Return every visited node's local map merged in the root node's frame."""
+        if self._nearest is not None:
+            return self._nearest.grid
+        poses = self._poses()
+        visited = [n for n in self._grids if n in poses]
+        grid = merge_grids(
+            [self._grids[n] for n in visited], [poses[n] for n in visited],
+            log_odds_min=self.config.grid.log_odds_min,
+            log_odds_max=self.config.grid.log_odds_max,
+        )
+        return grid.crop_to_known()
+
+    def map_to_odom(self) -> NDArray[np.float64]:
+        """Return the pose (3,) of the root (map) frame in the odometry frame."""
+        if self._nearest is not None or self._odom_at_step is None or self._current is None:
+            return np.zeros(3)
+        odom_from_node = compose(self._odom_at_step, inverse(self._robot_in_node))
+        return compose(odom_from_node, inverse(self._poses()[self._current]))
+
+    def stats(self) -> dict[str, float | int | bool]:
+        """Return counters for status messages and summaries."""
+        if self._nearest is not None:
+            return self._nearest.stats() | {'complete': self.complete, 'steps': self.steps}
+        tree_stats = self.tree.stats()
+        return {
+            'nodes': len(self.tree.nodes),
+            'active_nodes': sum(1 for n in self.tree.nodes.values() if n.visited),
+            'unexplored_nodes': len(self.tree.unexplored_nodes()),
+            'accidental_loop_closings': self._count_closures('accidental'),
+            'induced_loop_closings': self._count_closures('induced'),
+            'induced_failures': self.induced_failures,
+            'local_maps': tree_stats.get('local_maps', len(self.tree.maps)),
+            'unreachable_targets': self.unreachable_targets,
+            'steps': self.steps,
+            'complete': self.complete,
+        }
+
+    @property
+    def current_node(self) -> int | None:
+        """The node the robot is at (its frame is the one paths are planned in)."""
+        return self._current
+
+    # ------------------------------------------------------------------ arrival
+
+    def _register_arrival(self, obs: Observation) -> tuple[LoopClosure | None, list[int]]:
+        cloud = np.asarray(obs.cloud, dtype=float).reshape(-1, 2)
+        if self._current is None:
+            root = self.tree.add_root()
+            self._visit_new(root, obs, cloud)
+            return None, self._register_frontiers(root, None)
+        assert self._odom_at_step is not None
+        moved = relative(self._odom_at_step, obs.odom_pose)
+        est = compose(self._robot_in_node, moved)  # robot in the current node's frame
+        target = self._target
+        if obs.passive:
+            target = self._passive_target(est)
+        if target is None or self._blocked:
+            self._robot_in_node = est
+            return None, []
+        if target.revisit:
+            return self._arrive_revisit(target.node, cloud, est), []
+        return self._arrive_new(target.node, obs, cloud, est)
+
+    def _passive_target(self, est: NDArray[np.float64]) -> TargetChoice | None:
+        """Replay: the node the robot has reached, or a new child of the current node here."""
+        poses = self._poses()
+        here = compose(poses[self._current], est)
+        best, best_d = None, PASSIVE_ARRIVAL_DISTANCE
+        for nid, pose in poses.items():
+            d = float(np.hypot(*(pose[:2] - here[:2])))
+            if d < best_d and nid != self._current:
+                best, best_d = nid, d
+        if best is not None:
+            return TargetChoice(node=best, reason='passive', revisit=self.tree.nodes[best].visited)
+        child = self.tree.add_child(self._current, est, float(np.hypot(est[0], est[1])))
+        self._pose_cache = None
+        return TargetChoice(node=child, reason='passive', revisit=False)
+
+    def _visit_new(self, node: int, obs: Observation, cloud: NDArray[np.float64]) -> None:
+        cfg = self.config
+        free_ends = obs.free_endpoints if cfg.scan.clear_out_of_range else None
+        grid = LocalGrid.from_scan(
+            cloud, free_ends, cfg.grid, half_size=cfg.scan.max_range + cfg.grid.margin
+        )
+        self._grids[node] = grid
+        self.tree.mark_visited(node, cloud)
+        self.tree.add_map(grid, {node: np.zeros(3)})
+        if len(cloud) >= 3:
+            self._histograms[node] = sm.direction_histogram(cloud)
+        self._current = node
+        self._robot_in_node = np.zeros(3)
+        self._pose_cache = None
+
+    def _arrive_new(
+        self, node: int, obs: Observation, cloud: NDArray[np.float64], est: NDArray[np.float64]
+    ) -> tuple[LoopClosure | None, list[int]]:
+        """First visit of ``node``: Edge+, local map, frontier children, accidental loops."""
+        prev = self._current
+        distance = max(self._planned_length, float(np.hypot(est[0], est[1])))
+        cov = edge_covariance(est, distance, abs(float(est[2])), self.config.odometry_noise)
+        self.tree.add_actual_edge(prev, node, distance, est, cov)
+        self._visit_new(node, obs, cloud)
+        new_nodes = self._register_frontiers(node, prev)
+        closure = self._detect_accidental(node, prev)
+        if closure is not None:
+            loop = self._close_loop(closure.node, node, closure.z, extra=None)
+            closure.residual_before = loop
+            self.loop_closures.append(closure)
+        return closure, new_nodes
+
+    def _arrive_revisit(
+        self, node: int, cloud: NDArray[np.float64], est: NDArray[np.float64]
+    ) -> LoopClosure | None:
+        """Planned return to ``node`` (induced loop closing, §3.2): match its cloud directly."""
+        prev = self._current
+        poses = self._poses()
+        guess = compose(relative(poses[node], poses[prev]), est)  # robot in node's frame
+        self.tree.mark_induced_attempt(node)
+        distance = max(self._planned_length, float(np.hypot(est[0], est[1])))
+        travel_cov = edge_covariance(est, distance, abs(float(est[2])), self.config.odometry_noise)
+        result = self._match(node, cloud, guess)
+        closure = None
+        if result is not None and prev != node:
+            residual = self._close_loop(node, prev, result.transform, extra=(est, travel_cov))
+            closure = LoopClosure(
+                'induced', node, prev, result.transform, result.matching_ratio, self.steps,
+                residual,
+            )
+            self.loop_closures.append(closure)
+            self._robot_in_node = result.transform
+        else:
+            if result is None:
+                self.induced_failures += 1
+                LOG.info('induced loop closing at node %d not confirmed by ICP', node)
+            self._robot_in_node = guess
+            if prev != node:
+                self._merge_nodes(self._loop_nodes(node, prev))
+        self._current = node
+        return closure
+
+    # ------------------------------------------------------------------ frontiers (§3.1)
+
+    def _register_frontiers(self, node: int, prev: int | None) -> list[int]:
+        """Add one child per confirmed frontier group seen from ``node``; return their ids."""
+        cfg = self.config
+        grid = self._grids[node]
+        merged = self._merged_with_neighbours(node, prev)
+        states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
+        merged_states = merged.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
+        radius = cfg.robot.radius + cfg.robot.inflation_margin
+        traversable, clearance = planning.inflate_with_clearance(
+            merged_states, grid.resolution, radius
+        )
+        robot_cell = grid.world_to_cell(np.zeros((1, 2)))[0]
+        reach_cells = int(math.ceil(radius / grid.resolution)) + 1
+        reachable = fr.reachable_region(traversable, robot_cell, reach_cells)
+        confirmed = fr.confirmed_frontiers(
+            fr.frontier_cells(states, reachable), fr.frontier_cells(merged_states, reachable)
+        )
+        groups = fr.segment_frontiers(
+            confirmed, grid, np.zeros(2),
+            bin_width_deg=cfg.frontier.bin_width_deg,
+            min_group_cells=cfg.frontier.min_group_cells,
+            standoff=cfg.frontier.standoff,
+            traversable=traversable, clearance=clearance,
+        )
+        self._mark_known_in(merged, node)
+        if not groups:
+            return []
+        field = planning.distance_field(traversable, robot_cell)
+        existing = self._unexplored_positions_in(node)
+        children: list[tuple[int, NDArray[np.int64]]] = []
+        for group in groups:
+            rep = np.asarray(group.representative, dtype=float)
+            cell = grid.world_to_cell(rep[None, :])[0]
+            d_cells = field[cell[0], cell[1]] if grid.inside(cell[None, :])[0] else np.inf
+            if not np.isfinite(d_cells):
+                continue
+            if existing.size and np.min(np.hypot(*(existing - rep).T)) < DUPLICATE_NODE_DISTANCE:
+                continue
+            pose = np.array([rep[0], rep[1], math.atan2(rep[1], rep[0])])
+            child = self.tree.add_child(
+                node, pose, float(d_cells) * grid.resolution, float(group.size_m)
+            )
+            children.append((child, cell))
+            existing = np.vstack([existing.reshape(-1, 2), rep[None, :]])
+        self._add_sibling_edges(node, children, traversable, grid.resolution)
+        self._pose_cache = None
+        return [c for c, _ in children]
+
+    def _add_sibling_edges(
+        self,
+        node: int,
+        children: list[tuple[int, NDArray[np.int64]]],
+        traversable: NDArray[np.bool_],
+        resolution: float,
+    ) -> None:
+        """Store ``Edge-`` between every pair of new siblings (A* distance on the local grid)."""
+        for i, (a, cell_a) in enumerate(children[:-1]):
+            field = planning.distance_field(traversable, cell_a)
+            pose_a = self.tree.predicted[(node, a)].transform
+            for b, cell_b in children[i + 1:]:
+                d = field[cell_b[0], cell_b[1]]
+                if np.isfinite(d):
+                    pose_b = self.tree.predicted[(node, b)].transform
+                    self.tree.add_predicted_edge(a, b, float(d) * resolution, relative(pose_a, pose_b))
+
+    def _merged_with_neighbours(self, node: int, prev: int | None) -> LocalGrid:
+        """The node's grid merged with the maps of its parent and the previous node (Fig. 1)."""
+        grid = self._grids[node]
+        parent = self.tree.nodes[node].parent
+        poses = self._poses()
+        own_map = self.tree.nodes[node].map_id
+        map_ids = []
+        for other in (parent, prev):
+            if other is not None and self.tree.nodes[other].visited:
+                mid = self.tree.nodes[other].map_id
+                if mid is not None and mid != own_map and mid not in map_ids:
+                    map_ids.append(mid)
+        log_odds = grid.log_odds.astype(np.float64).copy()
+        for mid in map_ids:
+            rec = self.tree.maps[mid]
+            member = rec.node_ids[0]
+            map_in_root = compose(poses[member], inverse(rec.poses[member]))
+            map_in_node = relative(poses[node], map_in_root)
+            log_odds += rec.grid.transformed(map_in_node, like=grid).log_odds
+        np.clip(log_odds, self.config.grid.log_odds_min, self.config.grid.log_odds_max, log_odds)
+        return LocalGrid(log_odds.astype(np.float32), grid.resolution, grid.origin.copy())
+
+    def _unexplored_positions_in(self, node: int) -> NDArray[np.float64]:
+        """Return the (K, 2) positions of unexplored nodes in ``node``'s frame [m]."""
+        poses = self._poses()
+        ids = self.tree.unexplored_nodes()
+        if not ids:
+            return np.zeros((0, 2))
+        pts = np.array([poses[n][:2] for n in ids])
+        return transform_points(inverse(poses[node]), pts)
+
+    # ------------------------------------------------------------------ known children (eq. 5)
+
+    def _mark_known_in(self, grid: LocalGrid, frame_node: int) -> None:
+        """Mark unexplored nodes lying in known free space of ``grid`` (``frame_node``'s frame)."""
+        cfg = self.config
+        poses = self._poses()
+        states = None
+        for nid in self.tree.unexplored_nodes():
+            xy = relative(poses[frame_node], poses[nid])[:2]
+            cell = grid.world_to_cell(xy[None, :])[0]
+            if not grid.inside(cell[None, :])[0]:
+                continue
+            if states is None:
+                states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
+            if states[cell[0], cell[1]] != FREE:
+                continue
+            h = grid.window_entropy(cell, cfg.known.entropy_window)  # eq. 5
+            if h < cfg.known.entropy_limit:
+                self.tree.mark_explored(nid, 'known')
+
+    # ------------------------------------------------------------------ loop closing (§3.2)
+
+    def _match(self, node: int, cloud: NDArray[np.float64], guess: NDArray[np.float64]):
+        """ICP of ``cloud`` against node's stored cloud; the result if accepted, else None."""
+        lc = self.config.loop_closing
+        reference = self.tree.nodes[node].cloud
+        if reference is None:
+            return None
+        try:
+            result = sm.match_scans(
+                reference, cloud, guess,
+                correspondence_distance=lc.correspondence_distance,
+                voxel_pyramid=lc.voxel_pyramid,
+            )
+        except ScanMatchError as exc:
+            LOG.info('scan matching against node %d failed: %s', node, exc)
+            return None
+        if result.matching_ratio < lc.min_matching_ratio:
+            return None
+        return result
+
+    def _detect_accidental(self, node: int, prev: int | None) -> LoopClosure | None:
+        """Accidental loop closing: histogram candidates (eqs. 1, 2), ICP and ratio (eq. 3)."""
+        lc = self.config.loop_closing
+        if node not in self._histograms:
+            return None
+        poses = self._poses()
+        ids = [
+            n for n in self._histograms
+            if n not in (node, prev) and np.hypot(*(poses[n][:2] - poses[node][:2]))
+            < lc.max_candidate_distance
+        ]
+        if not ids:
+            return None
+        stored = np.stack([self._histograms[n] for n in ids])
+        distances, _shifts = sm.search_histograms(self._histograms[node], stored)
+        order = [i for i in np.argsort(distances) if distances[i] < lc.max_bhattacharyya]
+        best = None
+        cloud = self.tree.nodes[node].cloud
+        for i in order[: lc.max_candidates]:
+            cand = ids[i]
+            result = self._match(cand, cloud, relative(poses[cand], poses[node]))
+            if result is not None and (best is None or result.matching_ratio > best[1].matching_ratio):
+                best = (cand, result)
+        if best is None:
+            return None
+        cand, result = best
+        return LoopClosure(
+            'accidental', cand, node, result.transform, result.matching_ratio, self.steps,
+            np.zeros(3),
+        )
+
+    def _loop_nodes(self, start: int, end: int) -> list[int]:
+        path = self.tree.actual_path(start, end)
+        nodes = [start]
+        for (a, b), _rev in path:
+            nodes.extend([a, b])
+        return list(dict.fromkeys(nodes + [end]))
+
+    def _close_loop(
+        self,
+        anchor: int,
+        end: int,
+        z: NDArray[np.float64],
+        extra: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    ) -> NDArray[np.float64]:
+        """IEKF update of the actual edges from ``anchor`` to ``end`` (eq. 4), then merge maps.
+
+        ``z`` is the matched pose of the robot in ``anchor``'s frame; the robot is at ``end``, or,
+        with ``extra = (travel, covariance)``, that far from ``end``. Returns ``h`` before update.
+        """
+        path = self.tree.actual_path(anchor, end)
+        keys = [k for k, _ in path]
+        transforms = [self.tree.actual[k].transform for k in keys]
+        covs = [self.tree.actual[k].covariance for k in keys]
+        flags = [rev for _, rev in path]
+        if extra is not None:
+            transforms.append(extra[0])
+            covs.append(extra[1])
+            flags.append(False)
+        if not transforms:
+            return np.zeros(3)
+        # eq. 4: tr_(i,s) (+) ... (+) tr_(k,i') (+) z_(i,i') = 0 with z_(i,i') = pose of i in i'
+        correction = correct_loop(transforms, covs, flags, inverse(z))
+        for k, tr, cov in zip(keys, correction.transforms, correction.covariances, strict=False):
+            edge = self.tree.actual[k]
+            edge.transform = np.asarray(tr, dtype=float)
+            edge.covariance = np.asarray(cov, dtype=float)
+        self._pose_cache = None
+        self._merge_nodes(self._loop_nodes(anchor, end))
+        return np.asarray(correction.residual_before, dtype=float)
+
+    # ------------------------------------------------------------------ map merging
+
+    def _merge_nodes(self, nodes: list[int]) -> None:
+        """Merge the local maps of ``nodes`` (and of every node sharing them) into one map."""
+        map_ids = list(dict.fromkeys(
+            self.tree.nodes[n].map_id for n in nodes if self.tree.nodes[n].map_id is not None
+        ))
+        if len(map_ids) < 2:
+            return
+        members = sorted({m for mid in map_ids for m in self.tree.maps[mid].node_ids})
+        poses = self._poses()
+        anchor = members[0]
+        on_map = {m: relative(poses[anchor], poses[m]) for m in members}
+        grid = merge_grids(
+            [self._grids[m] for m in members], [on_map[m] for m in members],
+            log_odds_min=self.config.grid.log_odds_min,
+            log_odds_max=self.config.grid.log_odds_max,
+        )
+        for mid in map_ids:
+            self._traversable_cache.pop(mid, None)
+        new_id = self.tree.merge_maps(map_ids, grid, on_map)
+        self._mark_known_in(grid, anchor)
+        LOG.debug('merged maps %s into map %d (%d nodes)', map_ids, new_id, len(members))
+
+    # ------------------------------------------------------------------ poses
+
+    def _poses(self) -> dict[int, NDArray[np.float64]]:
+        """Root-frame poses: visited nodes over actual edges, others from their parent's Edge-."""
+        if self._pose_cache is not None:
+            return self._pose_cache
+        tree = self.tree
+        poses: dict[int, NDArray[np.float64]] = {}
+        if tree.root is None:
+            return poses
+        adjacency: dict[int, list[tuple[int, float, NDArray[np.float64]]]] = {}
+        for (a, b), edge in tree.actual.items():
+            weight = float(np.trace(edge.covariance)) + 1e-6 * edge.distance_m
+            adjacency.setdefault(a, []).append((b, weight, edge.transform))
+            adjacency.setdefault(b, []).append((a, weight, inverse(edge.transform)))
+        # Dijkstra by summed covariance: the best-corrected chain of edges wins.
+        best = {tree.root: 0.0}
+        poses[tree.root] = np.zeros(3)
+        heap = [(0.0, tree.root)]
+        while heap:
+            cost, n = heapq.heappop(heap)
+            if cost > best.get(n, math.inf):
+                continue
+            for m, w, tr in adjacency.get(n, []):
+                if cost + w < best.get(m, math.inf):
+                    best[m] = cost + w
+                    poses[m] = compose(poses[n], tr)
+                    heapq.heappush(heap, (cost + w, m))
+        for nid in sorted(tree.nodes):
+            if nid not in poses:
+                parent = tree.nodes[nid].parent
+                if parent is not None and parent in poses and (parent, nid) in tree.predicted:
+                    poses[nid] = compose(poses[parent], tree.predicted[(parent, nid)].transform)
+        self._pose_cache = poses
+        return poses
+
+    # ------------------------------------------------------------------ decision (§4)
+
+    def _decide(
+        self, obs: Observation, t0: float, closure: LoopClosure | None, new_nodes: list[int]
+    ) -> Decision:
+        while True:
+            distances = self.tree.travel_distances(self._current)
+            choice = self._strategy(self.tree, self._current, distances)
+            if choice is None:
+                self.complete = True
+                self._target = None
+                return self._finish('complete', t0, complete=True, obs=obs,
+                                    closure=closure, new_nodes=new_nodes)
+            plan = self._plan_to(choice.node)
+            if plan is not None:
+                break
+            if choice.revisit:
+                # The parent cannot be reached: close its loop on the odometry estimate.
+                self.tree.mark_induced_attempt(choice.node)
+                self.induced_failures += 1
+                self._merge_nodes(self._loop_nodes(choice.node, self._current))
+            else:
+                self.tree.mark_explored(choice.node, 'unreachable')
+                self.unreachable_targets += 1
+        self._target = choice
+        self._planned_length = plan.length_m
+        odom_from_node = compose(obs.odom_pose, inverse(self._robot_in_node))
+        goal_in_node = relative(self._poses()[self._current], self._poses()[choice.node])
+        goal_in_node[2] = math.atan2(plan.points[-1, 1] - plan.points[max(len(plan.points) - 5, 0), 1],
+                                     plan.points[-1, 0] - plan.points[max(len(plan.points) - 5, 0), 0])
+        return Decision(
+            complete=False,
+            target_node=choice.node,
+            reason=choice.reason,
+            path=transform_points(odom_from_node, plan.points),
+            goal_pose=compose(odom_from_node, goal_in_node),
+            path_length_m=plan.length_m,
+            current_node=self._current,
+            new_nodes=new_nodes,
+            loop_closure=closure,
+            decision_time_ms=1e3 * (time.perf_counter() - t0),
+        )
+
+    def _finish(
+        self, reason: str, t0: float, *, complete: bool, obs: Observation,
+        closure: LoopClosure | None = None, new_nodes: list[int] | None = None,
+    ) -> Decision:
+        return Decision(
+            complete=complete, target_node=None, reason=reason,
+            path=np.zeros((0, 2)), goal_pose=None, path_length_m=0.0,
+            current_node=self._current, new_nodes=new_nodes or [], loop_closure=closure,
+            decision_time_ms=1e3 * (time.perf_counter() - t0),
+        )
+
+    def _plan_to(self, target: int) -> _Plan | None:
+        """Plan from the robot to ``target`` over the local maps along the tree's edges."""
+        _, route = self.tree.shortest_travel(self._current, target)
+        if not route:
+            return None
+        poses = self._poses()
+        here = compose(poses[self._current], self._robot_in_node)[:2]  # root frame
+        pieces = [here[None, :]]
+        length = 0.0
+        i = 0
+        while i < len(route) - 1:
+            map_id = self._map_for_hop(route[i], route[i + 1])
+            j = i + 1
+            while j + 1 < len(route) and self._map_for_hop(route[j], route[j + 1]) == map_id:
+                j += 1
+            leg = self._plan_on_map(map_id, here, poses[route[j]][:2])
+            if leg is None and j > i + 1:
+                j = i + 1
+                leg = self._plan_on_map(map_id, here, poses[route[j]][:2])
+            if leg is None:
+                return None
+            pts, leg_len = leg
+            pieces.append(pts)
+            length += leg_len
+            here = pts[-1]
+            i = j
+        root_pts = np.vstack(pieces)
+        return _Plan(transform_points(inverse(poses[self._current]), root_pts), length)
+
+    def _map_for_hop(self, a: int, b: int) -> int:
+        """The map to plan the hop ``a -> b`` on: ``a``'s, else ``b``'s, else the parent's."""
+        for n in (a, b, self.tree.nodes[a].parent, self.tree.nodes[b].parent):
+            if n is not None and self.tree.nodes[n].map_id is not None:
+                return self.tree.nodes[n].map_id
+        return self.tree.nodes[self._current].map_id
+
+    def _plan_on_map(
+        self, map_id: int, start_xy: NDArray[np.float64], goal_xy: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], float] | None:
+        """A* on map ``map_id`` between two root-frame points; ``(points, length)`` or None."""
+        rec = self.tree.maps[map_id]
+        poses = self._poses()
+        member = rec.node_ids[0]
+        map_in_root = compose(poses[member], inverse(rec.poses[member]))
+        grid: LocalGrid = rec.grid
+        local = transform_points(inverse(map_in_root), np.vstack([start_xy, goal_xy]))
+        cells = grid.world_to_cell(local)
+        if not grid.inside(cells).all():
+            return None
+        traversable = self._traversable(map_id)
+        res = grid.resolution
+        margin = int(PLAN_WINDOW_MARGIN / res)
+        lo = np.maximum(cells.min(axis=0) - margin, 0)
+        hi = np.minimum(cells.max(axis=0) + margin + 1, traversable.shape)
+        window = traversable[lo[0]:hi[0], lo[1]:hi[1]]
+        result = planning.astar(window, cells[0] - lo, cells[1] - lo, resolution=res)
+        if not result.found:
+            result = planning.astar(traversable, cells[0], cells[1], resolution=res)
+            lo = np.zeros(2, dtype=np.int64)
+        if not result.found:
+            return None
+        pts = grid.cell_to_world(result.cells + lo)
+        return transform_points(map_in_root, pts), float(result.length_m)
+
+    def _traversable(self, map_id: int) -> NDArray[np.bool_]:
+        if map_id not in self._traversable_cache:
+            cfg = self.config
+            grid = self.tree.maps[map_id].grid
+            states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
+            self._traversable_cache[map_id] = planning.inflate(
+                states, grid.resolution, cfg.robot.radius + cfg.robot.inflation_margin
+            )
+        return self._traversable_cache[map_id]
+
+    def _count_closures(self, kind: str) -> int:
+        return sum(1 for c in self.loop_closures if c.kind == kind)
+
+
+class _NearestFrontier:
+    """The explore_lite baseline: one global grid, frontier clusters, cost = distance - gain size.
+
+    What explore_lite does (DESIGN.md §3): frontiers grown 8-connected on one global grid built
+    from odometry poses (no loop closing), frontiers under ``min_frontier_size`` dropped, cost
+    ``potential_scale * distance - gain_scale * size``, goal = the frontier's centroid. Where the
+    centroid is not traversable, the goal is the reachable traversable cell nearest to it (what
+    Nav2 does when asked for a goal in an obstacle); a goal that cannot be reached or on which the
+    robot is blocked is blacklisted and never chosen again.
+    """
+
+    def __init__(self, config: ExplorerConfig) -> None:
+        self.config = config
+        self.grid: LocalGrid | None = None
+        self.blacklist: list[NDArray[np.float64]] = []
+        self.goals: list[NDArray[np.float64]] = []
+        self.unreachable = 0
+        self._last_goal: NDArray[np.float64] | None = None
+
+    def step(self, obs: Observation, t0: float) -> Decision:
+        cfg = self.config
+        free_ends = obs.free_endpoints if cfg.scan.clear_out_of_range else None
+        local = LocalGrid.from_scan(
+            obs.cloud, free_ends, cfg.grid, half_size=cfg.scan.max_range + cfg.grid.margin
+        )
+        pose = np.asarray(obs.odom_pose, dtype=float)
+        if self.grid is None:
+            self.grid = merge_grids([local], [pose])
+        else:
+            self.grid = merge_grids(
+                [self.grid, local], [np.zeros(3), pose],
+                log_odds_min=cfg.grid.log_odds_min, log_odds_max=cfg.grid.log_odds_max,
+            )
+        grid = self.grid
+        states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
+        radius = cfg.robot.radius + cfg.robot.inflation_margin
+        traversable = planning.inflate(states, grid.resolution, radius)
+        robot_cell = grid.world_to_cell(pose[None, :2])[0]
+        reach_cells = int(math.ceil(radius / grid.resolution)) + 1
+        reachable = fr.reachable_region(traversable, robot_cell, reach_cells)
+        mask = fr.frontier_cells(states, reachable)
+        labels, count = ndimage.label(mask, structure=np.ones((3, 3)))
+        groups = []
+        for idx in range(1, count + 1):
+            cells = np.argwhere(labels == idx)
+            xy = grid.cell_to_world(cells)
+            groups.append(_Cluster(xy, len(cells) * grid.resolution, xy.mean(axis=0)))
+        field = planning.distance_field(traversable, robot_cell)
+        while True:
+            index = select_nearest_frontier(
+                groups, pose[:2],
+                potential_scale=cfg.explore.potential_scale,
+                gain_scale=cfg.explore.gain_scale,
+                min_frontier_size=cfg.explore.min_frontier_size,
+                blacklist=self.blacklist,
+            )
+            if index is None:
+                return _empty_decision(True, 'complete', t0)
+            goal_cell = self._reachable_goal(groups[index].centroid, grid, field)
+            result = None
+            if goal_cell is not None:
+                result = planning.astar(traversable, robot_cell, goal_cell,
+                                        resolution=grid.resolution)
+            if result is not None and result.found and len(result.cells) > 1:
+                break
+            self.blacklist.append(groups[index].centroid)
+            self.unreachable += 1
+        pts = grid.cell_to_world(result.cells)
+        goal = pts[-1]
+        self._last_goal = goal
+        self.goals.append(np.array([goal[0], goal[1], 0.0]))
+        heading = math.atan2(pts[-1, 1] - pts[0, 1], pts[-1, 0] - pts[0, 0])
+        return Decision(
+            complete=False, target_node=len(self.goals) - 1, reason='nearest_frontier',
+            path=pts, goal_pose=np.array([goal[0], goal[1], heading]),
+            path_length_m=float(result.length_m), current_node=None, new_nodes=[],
+            loop_closure=None, decision_time_ms=1e3 * (time.perf_counter() - t0),
+        )
+
+    @staticmethod
+    def _reachable_goal(
+        centroid: NDArray[np.float64], grid: LocalGrid, field: NDArray[np.float64]
+    ) -> NDArray[np.int64] | None:
+        """The reachable cell nearest to ``centroid`` (Nav2 plans to the nearest reachable cell)."""
+        reach = np.argwhere(np.isfinite(field))
+        if not len(reach):
+            return None
+        centre = grid.world_to_cell(centroid[None, :])[0]
+        d = np.hypot(*(reach - centre).T)
+        return reach[int(np.argmin(d))]
+
+    def report_unreachable(self) -> None:
+        if self._last_goal is not None:
+            self.blacklist.append(self._last_goal)
+            self.unreachable += 1
+
+    def goal_poses(self) -> dict[int, NDArray[np.float64]]:
+        return dict(enumerate(self.goals))
+
+    def stats(self) -> dict[str, float | int]:
+        return {
+            'nodes': len(self.goals), 'active_nodes': len(self.goals),
+            'unexplored_nodes': 0, 'accidental_loop_closings': 0, 'induced_loop_closings': 0,
+            'induced_failures': 0, 'local_maps': 1, 'unreachable_targets': self.unreachable,
+        }
+
+
+@dataclasses.dataclass
+class _Cluster:
+    cells_xy: NDArray[np.float64]  # (K, 2) [m]
+    size_m: float
+    centroid: NDArray[np.float64]  # (2,) [m]
+
+
+def _empty_decision(complete: bool, reason: str, t0: float) -> Decision:
+    return Decision(
+        complete=complete, target_node=None, reason=reason, path=np.zeros((0, 2)),
+        goal_pose=None, path_length_m=0.0, current_node=None, new_nodes=[], loop_closure=None,
+        decision_time_ms=1e3 * (time.perf_counter() - t0),
+    )
+
+
+__all__ = ['Decision', 'Explorer', 'LoopClosure', 'Observation', 'wrap_angle']

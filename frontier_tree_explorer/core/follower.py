@@ -1,0 +1,223 @@
+"""A pure-pursuit path follower for a differential-drive robot (no ROS).
+
+Used by the simulator (``sim.world.Simulator.follow_path``) and by the ROS explorer node. Given a
+path of ``(K, 2)`` waypoints [m] and the robot's pose in the same frame, ``command`` returns
+``(v [m/s], w [rad/s], done)``:
+
+- the nearest point of the path is tracked forward (never jumping back), and the carrot is the
+  point ``lookahead`` metres further along the path (the last waypoint near the end);
+- heading error to the carrot above ``rotate_threshold``: rotate in place until it falls below
+  ``rotate_exit`` (hysteresis), so a path that starts behind the robot is begun by turning;
+- otherwise pure pursuit: curvature ``kappa = 2 sin(alpha) / L_d`` with ``w = v kappa``, the
+  speed capped by ``max_angular_speed / |kappa|`` and slowed near the goal so that the robot can
+  stop there within its deceleration;
+- every command is ramped from the previous one within the acceleration limits;
+- within ``goal_tolerance`` of the last waypoint it brakes (ramped) and reports ``done`` once the
+  command has reached zero.
+
+The inner loop uses ``math`` on floats, not numpy: the simulator calls it thousands of times per
+path, where numpy's per-call overhead would dominate.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from frontier_tree_explorer.core.config import RobotConfig
+from frontier_tree_explorer.core.errors import PlanningError
+
+MIN_SPEED = 0.05  # the slowest forward speed commanded while tracking [m/s]
+GOAL_SPEED_GAIN = 1.0  # near the goal v <= gain * distance [1/s]
+ROTATE_GAIN = 2.0  # rotation in place: w = gain * heading error [1/s]
+
+
+class PathFollower:
+    """Pure pursuit with rotate-in-place, goal slow-down and acceleration ramps."""
+
+    def __init__(
+        self,
+        robot: RobotConfig,
+        goal_tolerance: float = 0.15,
+        *,
+        lookahead: float = 0.5,
+        rotate_threshold: float = math.radians(45.0),
+        rotate_exit: float = math.radians(15.0),
+    ) -> None:
+        if not goal_tolerance > 0:
+            msg = f'goal_tolerance must be > 0 [m], got {goal_tolerance!r}'
+            raise PlanningError(msg)
+        if not lookahead > 0:
+            msg = f'lookahead must be > 0 [m], got {lookahead!r}'
+            raise PlanningError(msg)
+        self.robot = robot
+        self.goal_tolerance = float(goal_tolerance)
+        self.lookahead = float(lookahead)
+        self.rotate_threshold = float(rotate_threshold)
+        self.rotate_exit = float(min(rotate_exit, rotate_threshold))
+        self._xs: list[float] = []
+        self._ys: list[float] = []
+        self._cum: list[float] = [0.0]  # arc length at each waypoint [m]
+        self._seg = 0  # index of the segment nearest the robot
+        self._v = 0.0  # last commanded linear speed [m/s]
+        self._w = 0.0  # last commanded angular speed [rad/s]
+        self._progress = 0.0  # arc length of the path point nearest the robot [m]
+        self._rotating = False
+        self._arrived = False
+        self._done = True
+
+    # ------------------------------------------------------------------------------------------
+    def set_path(self, points: ArrayLike, *, keep_velocity: bool = True) -> None:
+        """Follow ``(K, 2)`` waypoints [m] from the first; repeated points are dropped.
+
+        ``keep_velocity`` ramps the first commands from the last ones (the robot may still move).
+        """
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        if pts.shape[0] == 0:
+            msg = 'path must hold at least one waypoint'
+            raise PlanningError(msg)
+        if not np.all(np.isfinite(pts)):
+            msg = 'path waypoints must be finite'
+            raise PlanningError(msg)
+        keep = np.ones(pts.shape[0], dtype=bool)
+        keep[1:] = np.hypot(*np.diff(pts, axis=0).T) > 1e-9
+        pts = pts[keep]
+        self._xs = pts[:, 0].tolist()
+        self._ys = pts[:, 1].tolist()
+        seg = np.hypot(*np.diff(pts, axis=0).T) if pts.shape[0] > 1 else np.zeros(0)
+        self._cum = np.concatenate([[0.0], np.cumsum(seg)]).tolist()
+        self._seg = 0
+        self._progress = 0.0
+        self._rotating = False
+        self._arrived = False
+        self._done = False
+        if not keep_velocity:
+            self._v = self._w = 0.0
+
+    @property
+    def path_length(self) -> float:
+        """Length of the current path [m]."""
+        return self._cum[-1]
+
+    @property
+    def goal(self) -> tuple[float, float]:
+        """The last waypoint [m]."""
+        return self._xs[-1], self._ys[-1]
+
+    @property
+    def progress(self) -> float:
+        """Arc length [m] of the path up to the point nearest the robot at the last command."""
+        return self._progress
+
+    @property
+    def last_command(self) -> tuple[float, float]:
+        """The last ``(v [m/s], w [rad/s])`` returned."""
+        return self._v, self._w
+
+    def reset_velocity(self) -> None:
+        """Forget the last command (after the robot was stopped externally, e.g. by a bump)."""
+        self._v = self._w = 0.0
+
+    # ------------------------------------------------------------------------------------------
+    def command(self, pose: ArrayLike, dt: float) -> tuple[float, float, bool]:
+        """Return ``(v [m/s], w [rad/s], done)`` for the robot at ``pose`` (3,) after ``dt`` [s]."""
+        p = np.asarray(pose, dtype=float).reshape(3)
+        return self.command_xyt(float(p[0]), float(p[1]), float(p[2]), float(dt))
+
+    def command_xyt(self, x: float, y: float, theta: float, dt: float) -> tuple[float, float, bool]:
+        """Return ``command`` for a pose given as floats ``x [m], y [m], theta [rad]``."""
+        if self._done or not self._xs:
+            self._v = self._w = 0.0
+            return 0.0, 0.0, True
+        r = self.robot
+        gx, gy = self._xs[-1], self._ys[-1]
+        d_goal = math.hypot(gx - x, gy - y)
+        if self._arrived or d_goal < self.goal_tolerance:
+            self._arrived = True
+            v, w = self._ramp(0.0, 0.0, dt)
+            if v == 0.0 and w == 0.0:
+                self._done = True
+            return v, w, self._done
+        self._progress = self._track(x, y)
+        tx, ty = self._carrot(self._progress + self.lookahead)
+        dx, dy = tx - x, ty - y
+        c, s = math.cos(theta), math.sin(theta)
+        lx, ly = c * dx + s * dy, -s * dx + c * dy  # carrot in the robot frame
+        alpha = math.atan2(ly, lx)
+        if abs(alpha) > self.rotate_threshold:
+            self._rotating = True
+        elif abs(alpha) < self.rotate_exit:
+            self._rotating = False
+        if self._rotating:
+            # rotate in place; slow enough to stop at zero heading error (w^2 <= 2 a |alpha|)
+            w_des = min(
+                r.max_angular_speed,
+                ROTATE_GAIN * abs(alpha),
+                math.sqrt(2.0 * r.max_angular_accel * abs(alpha)),
+            )
+            v, w = self._ramp(0.0, math.copysign(w_des, alpha), dt)
+            return v, w, False
+        ld = max(math.hypot(lx, ly), 1e-6)
+        kappa = 2.0 * math.sin(alpha) / ld  # pure pursuit curvature [1/m]
+        v_des = r.max_linear_speed
+        if abs(kappa) > 1e-9:
+            v_des = min(v_des, r.max_angular_speed / abs(kappa))
+        # stop at the goal: v^2 <= 2 a (d - tol / 2) and v <= gain d
+        remaining = max(self._cum[-1] - self._progress, d_goal)
+        brake = math.sqrt(2.0 * r.max_linear_accel * max(remaining - 0.5 * self.goal_tolerance, 0))
+        v_des = max(min(v_des, brake, GOAL_SPEED_GAIN * remaining), MIN_SPEED)
+        v = _clamp(v_des, self._v - r.max_linear_accel * dt, self._v + r.max_linear_accel * dt)
+        v, w = self._ramp(v, v * kappa, dt)
+        return v, w, False
+
+    # ------------------------------------------------------------------------------------------
+    def _ramp(self, v_des: float, w_des: float, dt: float) -> tuple[float, float]:
+        """Limit speeds and accelerations, remember and return the command."""
+        r = self.robot
+        v_des = _clamp(v_des, -r.max_linear_speed, r.max_linear_speed)
+        w_des = _clamp(w_des, -r.max_angular_speed, r.max_angular_speed)
+        dv, dw = r.max_linear_accel * dt, r.max_angular_accel * dt
+        self._v = _clamp(v_des, self._v - dv, self._v + dv)
+        self._w = _clamp(w_des, self._w - dw, self._w + dw)
+        return self._v, self._w
+
+    def _track(self, x: float, y: float) -> float:
+        """Advance the nearest-segment index; return the arc length of the nearest path point."""
+        xs, ys, cum = self._xs, self._ys, self._cum
+        n_seg = len(xs) - 1
+        if n_seg == 0:
+            return 0.0
+        i0 = self._seg
+        horizon = max(self._progress, cum[i0]) + 2.0 * self.lookahead + 0.5
+        best_d2, best_s, best_i = math.inf, cum[i0], i0
+        i = i0
+        while i < n_seg and (i == i0 or cum[i] <= horizon):
+            ax, ay = xs[i], ys[i]
+            ex, ey = xs[i + 1] - ax, ys[i + 1] - ay
+            length = cum[i + 1] - cum[i]
+            u = ((x - ax) * ex + (y - ay) * ey) / (length * length)
+            u = 0.0 if u < 0.0 else 1.0 if u > 1.0 else u
+            px, py = ax + u * ex - x, ay + u * ey - y
+            d2 = px * px + py * py
+            if d2 < best_d2:
+                best_d2, best_s, best_i = d2, cum[i] + u * length, i
+            i += 1
+        self._seg = best_i
+        return best_s
+
+    def _carrot(self, s: float) -> tuple[float, float]:
+        """Return the path point at arc length ``s`` [m] (clamped to the ends)."""
+        cum = self._cum
+        if s >= cum[-1]:
+            return self._xs[-1], self._ys[-1]
+        i = max(bisect.bisect_right(cum, s) - 1, 0)
+        u = (s - cum[i]) / (cum[i + 1] - cum[i])
+        xs, ys = self._xs, self._ys
+        return xs[i] + u * (xs[i + 1] - xs[i]), ys[i] + u * (ys[i + 1] - ys[i])
+
+
+def _clamp(value: float, lo: float, hi: float) -> float:
+    return lo if value < lo else hi if value > hi else value

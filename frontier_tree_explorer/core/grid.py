@@ -1,0 +1,449 @@
+"""Local log-odds occupancy grids in a node's frame (§3.1).
+
+Cells are indexed ``[row, col]``: ``row = floor((y - origin_y) / resolution)``,
+``col = floor((x - origin_x) / resolution)``; ``origin`` is the corner of cell ``[0, 0]`` in the
+grid's frame [m] (as map_server's ``origin``). ``states()`` classifies cells as ``UNKNOWN``,
+``FREE`` or ``OCCUPIED``; frontiers and planning read only those states.
+
+A grid is built from a scan by ray casting (``insert_scan``, ``from_scan``), re-expressed in
+another frame by a rigid transform (``transformed``, the paper's ref. 22), merged with others
+(``merge_grids``), scored by entropy (eq. 5, ``window_entropy``) and written as a map_server map
+(``save_map_server``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage, special
+
+from frontier_tree_explorer.core.config import GridConfig
+
+UNKNOWN = -1
+FREE = 0
+OCCUPIED = 1
+
+
+@dataclasses.dataclass
+class LocalGrid:
+    """A log-odds occupancy grid: ``log_odds`` of shape ``(rows, cols)``, 0 meaning unknown."""
+
+    log_odds: NDArray[np.float32]
+    resolution: float  # cell side [m]
+    origin: NDArray[np.float64]  # corner of cell [0, 0] in the grid's frame, shape (2,) [m]
+
+    @classmethod
+    def empty(cls, half_size: float, resolution: float) -> LocalGrid:
+        """Return an all-unknown square grid centred on the frame origin, side 2 half_size [m]."""
+        n = int(np.ceil(2.0 * half_size / resolution))
+        origin = np.array([-0.5 * n * resolution, -0.5 * n * resolution])
+        return cls(np.zeros((n, n), dtype=np.float32), float(resolution), origin)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)``."""
+        return self.log_odds.shape  # type: ignore[return-value]
+
+    def world_to_cell(self, points: ArrayLike) -> NDArray[np.int64]:
+        """Return the (N, 2) [row, col] cells holding (N, 2) points [m] (may be off the grid)."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        col = np.floor((pts[:, 0] - self.origin[0]) / self.resolution)
+        row = np.floor((pts[:, 1] - self.origin[1]) / self.resolution)
+        return np.stack([row, col], axis=1).astype(np.int64)
+
+    def cell_to_world(self, cells: ArrayLike) -> NDArray[np.float64]:
+        """Return the ``(N, 2)`` centres [m] of ``(N, 2)`` ``[row, col]`` cells."""
+        rc = np.asarray(cells, dtype=float).reshape(-1, 2)
+        x = self.origin[0] + (rc[:, 1] + 0.5) * self.resolution
+        y = self.origin[1] + (rc[:, 0] + 0.5) * self.resolution
+        return np.stack([x, y], axis=1)
+
+    def inside(self, cells: ArrayLike) -> NDArray[np.bool_]:
+        """Return which of the ``(N, 2)`` cells lie on the grid."""
+        rc = np.asarray(cells).reshape(-1, 2)
+        rows, cols = self.shape
+        return (rc[:, 0] >= 0) & (rc[:, 0] < rows) & (rc[:, 1] >= 0) & (rc[:, 1] < cols)
+
+    def occupancy_probability(self) -> NDArray[np.float64]:
+        """Return ``P(O)`` of every cell (0.5 where unknown); ``P(E) = 1 - P(O)``."""
+        return 1.0 / (1.0 + np.exp(-self.log_odds.astype(np.float64)))
+
+    def states(
+        self, free_probability: float = 0.35, occupied_probability: float = 0.65
+    ) -> NDArray[np.int8]:
+        """Return ``UNKNOWN`` / ``FREE`` / ``OCCUPIED`` per cell by thresholds on ``P(O)``."""
+        p = self.occupancy_probability()
+        out = np.full(self.shape, UNKNOWN, dtype=np.int8)
+        out[p < free_probability] = FREE
+        out[p > occupied_probability] = OCCUPIED
+        return out
+
+    # ------------------------------------------------------------------ ray casting (§3.1)
+
+    def insert_scan(
+        self,
+        origin_xy: ArrayLike,
+        points: ArrayLike,
+        free_endpoints: ArrayLike | None = None,
+        *,
+        log_odds_free: float,
+        log_odds_occupied: float,
+        log_odds_min: float,
+        log_odds_max: float,
+    ) -> None:
+        """Ray-cast beams from ``origin_xy`` (2,) [m] to ``(N, 2)`` hits and ``(M, 2)`` free ends.
+
+        Every cell a beam passes through gets ``log_odds_free`` once per beam, except the end cell
+        of a hit, which gets ``log_odds_occupied``; a free endpoint clears its whole beam including
+        its end cell. Beams are clipped to the grid: a hit outside still clears the part of its
+        beam on the grid (but marks nothing occupied). The result is clamped to
+        ``[log_odds_min, log_odds_max]``. All in the grid's frame; non-finite targets are ignored.
+
+        The traversal is exact (every cell the segment touches, see ``_traverse``) and vectorised
+        over all beams at once.
+        """
+        origin = np.asarray(origin_xy, dtype=float).reshape(2)
+        hits = np.asarray(points, dtype=float).reshape(-1, 2)
+        ends = (
+            np.empty((0, 2)) if free_endpoints is None
+            else np.asarray(free_endpoints, dtype=float).reshape(-1, 2)
+        )
+        rows, cols = self.shape
+        n_hit = hits.shape[0]
+        targets = np.concatenate([hits, ends])
+        if targets.shape[0] == 0:
+            return
+        # continuous cell coordinates: u along columns (x), v along rows (y)
+        inv = 1.0 / self.resolution
+        ou = (origin[0] - self.origin[0]) * inv
+        ov = (origin[1] - self.origin[1]) * inv
+        du = (targets[:, 0] - self.origin[0]) * inv - ou
+        dv = (targets[:, 1] - self.origin[1]) * inv - ov
+        t0, t1 = _clip_segments(ou, ov, du, dv, float(cols), float(rows))
+        on_grid = (t1 >= t0) & np.isfinite(du) & np.isfinite(dv)
+        du = np.where(on_grid, du, 0.0)
+        dv = np.where(on_grid, dv, 0.0)
+        end_col = np.floor(ou + du).astype(np.int64)
+        end_row = np.floor(ov + dv).astype(np.int64)
+        is_hit = np.zeros(targets.shape[0], dtype=bool)
+        is_hit[:n_hit] = True
+        end_inside = (end_row >= 0) & (end_row < rows) & (end_col >= 0) & (end_col < cols)
+        occupied = is_hit & end_inside & on_grid
+        # keep only beams that touch the grid
+        keep = on_grid
+        su = ou + t0[keep] * du[keep]
+        sv = ov + t0[keep] * dv[keep]
+        eu = ou + t1[keep] * du[keep]
+        ev = ov + t1[keep] * dv[keep]
+        excl_end = occupied[keep]  # a hit's end cell is not cleared
+        end_flat = end_row[keep] * cols + end_col[keep]
+        free_cells = _traverse(su, sv, eu, ev, rows, cols, np.where(excl_end, end_flat, -1))
+        occ_cells = (end_row * cols + end_col)[occupied]
+        # in place on the touched cells (np.add.at), then clamp: no grid-sized temporaries
+        flat_grid = self.log_odds.reshape(-1)
+        if not np.shares_memory(flat_grid, self.log_odds):
+            flat_grid = np.ascontiguousarray(self.log_odds).reshape(-1)
+        np.add.at(flat_grid, free_cells, flat_grid.dtype.type(log_odds_free))
+        np.add.at(flat_grid, occ_cells, flat_grid.dtype.type(log_odds_occupied))
+        np.clip(flat_grid, log_odds_min, log_odds_max, out=flat_grid)
+        self.log_odds = flat_grid.reshape(rows, cols)
+
+    @classmethod
+    def from_scan(
+        cls,
+        points: ArrayLike,
+        free_endpoints: ArrayLike | None,
+        config: GridConfig,
+        half_size: float,
+    ) -> LocalGrid:
+        """Return a local grid centred on the node (robot at ``(0, 0)``) from one cloud [m]."""
+        grid = cls.empty(half_size, config.resolution)
+        grid.insert_scan(
+            np.zeros(2), points, free_endpoints,
+            log_odds_free=config.log_odds_free, log_odds_occupied=config.log_odds_occupied,
+            log_odds_min=config.log_odds_min, log_odds_max=config.log_odds_max,
+        )
+        return grid
+
+    # ------------------------------------------------------------------ entropy (eq. 5)
+
+    def entropy(self) -> NDArray[np.float64]:
+        """Return the ``(rows, cols)`` cell entropy ``-P(O) ln P(O) - P(E) ln P(E)`` [nats]."""
+        p = self.occupancy_probability()
+        return special.entr(p) + special.entr(1.0 - p)
+
+    def window_entropy(self, cell: ArrayLike, window: int) -> float:
+        """Return ``H`` of eq. 5: the entropy summed over the ``window``-square around ``cell``.
+
+        ``cell`` is ``[row, col]``; the window spans ``row - window // 2`` to
+        ``row - window // 2 + window - 1`` (centred for odd ``window``). Cells outside the grid
+        count as unknown (``ln 2`` each).
+        """
+        if int(window) < 1:
+            msg = f'entropy window must be >= 1 cell, got {window!r}'
+            raise ValueError(msg)
+        w = int(window)
+        r, c = (int(v) for v in np.asarray(cell).reshape(2))
+        rows, cols = self.shape
+        r0, c0 = r - w // 2, c - w // 2
+        ra, rb = max(r0, 0), min(r0 + w, rows)
+        ca, cb = max(c0, 0), min(c0 + w, cols)
+        inside = max(rb - ra, 0) * max(cb - ca, 0)
+        h = (w * w - inside) * math.log(2.0)  # eq. 5 over cells off the grid: unknown
+        if inside:
+            lo = self.log_odds[ra:rb, ca:cb].astype(np.float64)
+            p = 1.0 / (1.0 + np.exp(-lo))
+            # eq. 5: H = sum over W of [-P(O) ln P(O) - P(E) ln P(E)]
+            h += float(np.sum(special.entr(p) + special.entr(1.0 - p)))
+        return h
+
+    # ------------------------------------------------------------------ rigid transform (ref. 22)
+
+    def transformed(
+        self, pose: ArrayLike, like: LocalGrid | None = None, *, order: int = 0
+    ) -> LocalGrid:
+        """Return this grid re-expressed in a target frame; ``pose`` is this grid's frame there.
+
+        The output covers ``like``'s extent and resolution if given, else the bounding box of the
+        moved grid at this grid's resolution (its origin on a multiple of the resolution).
+        Resampling by ``scipy.ndimage.affine_transform``: ``order=0`` (nearest, default: keeps
+        walls and free space crisp) or ``order=1`` (bilinear on log-odds); off-grid is unknown.
+        """
+        p = np.asarray(pose, dtype=float).reshape(3)
+        if like is None:
+            origin, shape = _bounding_lattice([self], [p], self.resolution)
+            res = self.resolution
+        else:
+            origin, shape, res = np.asarray(like.origin, dtype=float), like.shape, like.resolution
+        c, s = math.cos(p[2]), math.sin(p[2])
+        # output index (row, col) -> target point q = origin + res (col + 0.5, row + 0.5);
+        # source point R^T (q - t); source index = (point - source origin) / res_s - 0.5,
+        # all in (row, col) = (y, x) order, where R^T reads [[c, -s], [s, c]]
+        m = np.array([[c, -s], [s, c]])
+        q0 = np.array([origin[1] + 0.5 * res - p[1], origin[0] + 0.5 * res - p[0]])
+        src_origin = np.array([self.origin[1], self.origin[0]])
+        matrix = m * (res / self.resolution)
+        offset = (m @ q0 - src_origin) / self.resolution - 0.5
+        out = ndimage.affine_transform(
+            self.log_odds.astype(np.float32), matrix, offset=offset, output_shape=tuple(shape),
+            order=order, mode='grid-constant', cval=0.0, prefilter=False,
+        )
+        return LocalGrid(out.astype(np.float32), float(res), np.asarray(origin, dtype=float))
+
+    def crop_to_known(self, pad_cells: int = 2) -> LocalGrid:
+        """Return the grid shrunk to the bounding box of its known cells plus ``pad_cells``."""
+        known = self.log_odds != 0.0
+        if not known.any():
+            return LocalGrid(self.log_odds.copy(), self.resolution, self.origin.copy())
+        rows_any = np.flatnonzero(known.any(axis=1))
+        cols_any = np.flatnonzero(known.any(axis=0))
+        rows, cols = self.shape
+        r0 = max(int(rows_any[0]) - pad_cells, 0)
+        r1 = min(int(rows_any[-1]) + pad_cells + 1, rows)
+        c0 = max(int(cols_any[0]) - pad_cells, 0)
+        c1 = min(int(cols_any[-1]) + pad_cells + 1, cols)
+        origin = self.origin + self.resolution * np.array([c0, r0], dtype=float)
+        return LocalGrid(self.log_odds[r0:r1, c0:c1].copy(), self.resolution, origin)
+
+    # ------------------------------------------------------------------ map_server output
+
+    def to_occupancy_values(self) -> NDArray[np.int8]:
+        """Return ``(rows, cols)`` nav_msgs/OccupancyGrid data: -1 unknown, else 100 P(O).
+
+        Row 0 is the bottom row (smallest y), as in this grid and in OccupancyGrid.
+        """
+        out = np.rint(100.0 * self.occupancy_probability()).astype(np.int8)
+        out[self.log_odds == 0.0] = -1
+        return out
+
+    def save_map_server(
+        self, stem: str | Path, free_thresh: float = 0.25, occupied_thresh: float = 0.65
+    ) -> tuple[Path, Path]:
+        """Write ``stem.pgm`` and ``stem.yaml`` (a trinary map_server map); return their paths.
+
+        A cell is free (254) if ``P(O) < free_thresh``, occupied (0) if ``P(O) >
+        occupied_thresh``, else unknown (205). Image row 0 is the top (largest y). The YAML holds
+        the load thresholds 0.65 / 0.196 that read these three values back as they were written
+        (as ROS 1's map_saver and Nav2's since 2025 write for trinary maps; with a free threshold
+        of 0.25 a loader would read 205, i.e. 0.196, as free).
+        """
+        stem = Path(stem)
+        yaml_path = Path(f'{stem}.yaml')
+        pgm_path = Path(f'{stem}.pgm')
+        p = self.occupancy_probability()
+        image = np.full(self.shape, 205, dtype=np.uint8)
+        image[p < free_thresh] = 254
+        image[p > occupied_thresh] = 0
+        rows, cols = self.shape
+        header = f'P5\n{cols} {rows}\n255\n'.encode('ascii')
+        pgm_path.write_bytes(header + np.ascontiguousarray(image[::-1]).tobytes())
+        ox, oy = (float(v) for v in self.origin)
+        yaml_path.write_text(
+            f'image: {pgm_path.name}\n'
+            f'mode: trinary\n'
+            f'resolution: {self.resolution!r}\n'
+            f'origin: [{ox!r}, {oy!r}, 0.0]\n'
+            f'negate: 0\n'
+            f'occupied_thresh: 0.65\n'
+            f'free_thresh: 0.196\n'
+        )
+        return yaml_path, pgm_path
+
+
+def merge_grids(
+    grids: Sequence[LocalGrid],
+    poses: Sequence[ArrayLike],
+    resolution: float | None = None,
+    *,
+    log_odds_min: float = GridConfig.log_odds_min,
+    log_odds_max: float = GridConfig.log_odds_max,
+    order: int = 0,
+) -> LocalGrid:
+    """Return one grid of ``grids``, each placed by its pose (its frame in the common frame).
+
+    Rule: the log-odds of all grids are added cell by cell (each map is independent evidence)
+    and clamped to ``[log_odds_min, log_odds_max]``. Unknown is 0, so a cell known in one map and
+    unknown in the others keeps its value (an occupied wall stays occupied); a cell seen free in
+    one map and occupied in another ends up with the sum of both. The output covers the bounding
+    box of all moved grids at ``resolution`` (default: the finest input resolution), its origin
+    on a multiple of the resolution in the common frame.
+    """
+    if not grids or len(grids) != len(poses):
+        msg = f'merge_grids needs one pose per grid and >= 1 grid, got {len(grids)}, {len(poses)}'
+        raise ValueError(msg)
+    res = float(resolution) if resolution is not None else min(g.resolution for g in grids)
+    p = [np.asarray(q, dtype=float).reshape(3) for q in poses]
+    origin, shape = _bounding_lattice(grids, p, res)
+    target = LocalGrid(np.zeros(shape, dtype=np.float32), res, origin)
+    total = np.zeros(shape, dtype=np.float64)
+    for grid, pose in zip(grids, p, strict=True):
+        total += grid.transformed(pose, like=target, order=order).log_odds
+    np.clip(total, log_odds_min, log_odds_max, out=total)
+    target.log_odds = total.astype(np.float32)
+    return target
+
+
+def _bounding_lattice(
+    grids: Sequence[LocalGrid], poses: Sequence[NDArray[np.float64]], resolution: float
+) -> tuple[NDArray[np.float64], tuple[int, int]]:
+    """Return the origin (2,) [m] and (rows, cols) covering all moved grids, on the lattice."""
+    corners = []
+    for grid, pose in zip(grids, poses, strict=True):
+        rows, cols = grid.shape
+        w, h = cols * grid.resolution, rows * grid.resolution
+        local = grid.origin + np.array([[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]])
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        corners.append(local @ np.array([[c, s], [-s, c]]) + pose[:2])
+    pts = np.concatenate(corners)
+    eps = 1e-6  # a corner on a lattice line up to rounding must not add a cell
+    lo = np.floor(pts.min(axis=0) / resolution + eps)
+    hi = np.ceil(pts.max(axis=0) / resolution - eps)
+    size = np.maximum(hi - lo, 1).astype(np.int64)
+    return lo * resolution, (int(size[1]), int(size[0]))
+
+
+def _clip_segments(
+    ou: float, ov: float, du: NDArray[np.float64], dv: NDArray[np.float64],
+    width: float, height: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return Liang-Barsky ``(t0, t1)`` of segments ``o + t d``, t in [0, 1], on the box.
+
+    The box is ``[0, width] x [0, height]``; a segment missing it gets ``t1 < t0``.
+    """
+    t0 = np.zeros(du.shape)
+    t1 = np.ones(du.shape)
+    for o, d, size in ((ou, du, width), (ov, dv, height)):
+        with np.errstate(divide='ignore', invalid='ignore'):
+            a = (0.0 - o) / d
+            b = (size - o) / d
+        lo = np.where(d != 0.0, np.minimum(a, b), -np.inf if 0.0 <= o <= size else np.inf)
+        hi = np.where(d != 0.0, np.maximum(a, b), np.inf if 0.0 <= o <= size else -np.inf)
+        np.maximum(t0, lo, out=t0)
+        np.minimum(t1, hi, out=t1)
+    return t0, t1
+
+
+def _traverse(
+    su: NDArray[np.float64], sv: NDArray[np.float64],
+    eu: NDArray[np.float64], ev: NDArray[np.float64],
+    rows: int, cols: int, exclude: NDArray[np.int64],
+) -> NDArray[np.int64]:
+    """Return the flat indices of the cells that segments ``s -> e`` cross, each once per segment.
+
+    ``s``, ``e`` are in continuous cell coordinates (``u`` along columns, ``v`` along rows) inside
+    ``[0, cols] x [0, rows]``; ``exclude`` (one flat index per segment, or -1) is left out of
+    its segment. Written here rather than sampling the beams: walking the major axis one column
+    (or row) at a time, a segment whose slope is at most 1 covers at most two cells per column,
+    namely those holding its minor coordinate where it enters and leaves the column. That is
+    exact (no cell clipped at a corner is missed) and needs fewer array elements (about 0.8 per
+    cell crossed) than sampling at half a cell, all in numpy with ragged per-beam runs.
+    """
+    du, dv = eu - su, ev - sv
+    xmajor = np.abs(du) >= np.abs(dv)
+    a_s, a_e = np.where(xmajor, su, sv), np.where(xmajor, eu, ev)
+    b_s, b_e = np.where(xmajor, sv, su), np.where(xmajor, ev, eu)
+    n_a = np.where(xmajor, cols, rows)
+    n_b = np.where(xmajor, rows, cols)
+    da, db = a_e - a_s, b_e - b_s
+    slope = np.divide(db, da, out=np.zeros_like(db), where=da != 0.0)
+    step = np.where(da >= 0.0, 1, -1)
+    c0 = np.minimum(np.floor(a_s).astype(np.int64), n_a - 1)
+    c1 = np.minimum(np.floor(a_e).astype(np.int64), n_a - 1)
+    m = np.abs(c1 - c0)  # major-axis cells after the first
+    counts = m + 2  # minor coordinate at the start, the m boundaries crossed, the end
+    per_beam = (
+        counts, step, c0, a_s, b_s, b_e, slope, n_b,
+        np.where(xmajor, cols, 1), np.where(xmajor, 1, cols), exclude,
+    )
+    # runs of whole beams of about _CHUNK elements: small temporaries are reused by the
+    # allocator instead of being mapped afresh (page faults doubled the time on one 2 x 682 scan)
+    ends = np.cumsum(counts)
+    bounds = np.searchsorted(ends, np.arange(_CHUNK, int(ends[-1]), _CHUNK), side='left') + 1
+    bounds = np.unique(np.concatenate([[0], bounds, [counts.size]]))
+    parts = [
+        _traverse_run(*(v[i:j] for v in per_beam))
+        for i, j in zip(bounds[:-1], bounds[1:], strict=True)
+    ]
+    return np.concatenate(parts)
+
+
+_CHUNK = 8192  # array elements per run of beams in _traverse
+
+
+def _traverse_run(
+    counts: NDArray[np.int64], step: NDArray[np.int64], c0: NDArray[np.int64],
+    a_s: NDArray[np.float64], b_s: NDArray[np.float64], b_e: NDArray[np.float64],
+    slope: NDArray[np.float64], n_b: NDArray[np.int64], mult_minor_b: NDArray[np.int64],
+    mult_major_b: NDArray[np.int64], exclude: NDArray[np.int64],
+) -> NDArray[np.int64]:
+    """Return the crossed cells of some segments (``_traverse``'s per-beam values)."""
+    total = int(counts.sum())
+    starts = np.cumsum(counts) - counts
+    last = starts + counts - 1
+    k = np.arange(total) - np.repeat(starts, counts)
+    step_r = np.repeat(step, counts)
+    # boundary k (1..m) between major cells k-1 and k lies at c0 + k (forward) or c0 - k + 1
+    a_k = np.repeat(c0 + (step < 0), counts) + step_r * k
+    b_k = a_k - np.repeat(a_s, counts)
+    b_k *= np.repeat(slope, counts)
+    b_k += np.repeat(b_s, counts)
+    b_k[starts] = b_s
+    b_k[last] = b_e
+    minor = np.minimum(np.maximum(np.floor(b_k), 0.0), np.repeat(n_b - 1, counts))
+    minor = minor.astype(np.int64)
+    major = np.repeat(c0, counts) + step_r * k  # major cell of the pair (k, k + 1), k <= m
+    mult_minor = np.repeat(mult_minor_b, counts)
+    base = (major * np.repeat(mult_major_b, counts))[:-1]
+    enter = base + (minor * mult_minor)[:-1]  # cell where the segment enters major cell k
+    leave = base + minor[1:] * mult_minor[:-1]  # cell where it leaves it
+    valid = np.ones(total - 1, dtype=bool)
+    valid[last[:-1]] = False  # the pair (last of one segment, first of the next)
+    excl = np.repeat(exclude, counts)[:-1]
+    keep_enter = valid & (enter != excl)
+    keep_leave = valid & (leave != enter) & (leave != excl)
+    return np.concatenate([np.compress(keep_enter, enter), np.compress(keep_leave, leave)])

@@ -1,0 +1,397 @@
+"""Inflation by a distance transform, A* on the grid, and geodesic distance fields (§3.1).
+
+The paper computes the predicted edge distance ``distance_ij`` between a node and each new
+child with A* (its ref. 23) on the current local grid, and Table 2 reports travel as the A* path
+length in cells. This module plans on a boolean ``traversable`` mask ``(rows, cols)``
+(``inflate``), cells ``[row, col]`` as in ``core.grid``.
+
+Moves are 8-connected with step lengths 1 (straight) and sqrt 2 (diagonal) [cells]; a diagonal
+step needs both orthogonal cells it passes to be traversable (no corner cutting). With that rule
+two cells are connected exactly when they are 4-connected, which ``core.frontiers`` relies on.
+
+Why two searches: a pure-Python A* (``heapq``, octile heuristic) costs about 3 us per expanded
+cell, so it is the fastest for short or open queries but too slow when it has to expand tens of
+thousands of cells around obstacles. ``astar`` therefore runs A* under an expansion budget
+(``max_expansions``) and, past it, finishes the query with ``scipy.sparse.csgraph.dijkstra`` (C)
+on the grid graph (``GridGraph``), which needs about 25 ms for a whole 400 x 400 grid. Both give an
+optimal path length; ties may give different cells. ``distance_field`` gives the geodesic distance
+from one cell to every cell in one Dijkstra run, for one node to many candidates at once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
+from scipy.sparse import csgraph, csr_matrix
+
+from frontier_tree_explorer.core.errors import PlanningError
+from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN
+
+SQRT2 = math.sqrt(2.0)
+# The 8 moves as (d_row, d_col, length [cells]); diagonals last.
+_MOVES = (
+    (0, 1, 1.0),
+    (0, -1, 1.0),
+    (1, 0, 1.0),
+    (-1, 0, 1.0),
+    (1, 1, SQRT2),
+    (1, -1, SQRT2),
+    (-1, 1, SQRT2),
+    (-1, -1, SQRT2),
+)
+
+
+@dataclasses.dataclass
+class PathResult:
+    """The answer of a path query; ``found=False`` has empty ``cells`` and infinite lengths."""
+
+    found: bool
+    cells: NDArray[np.int64]  # (K, 2) [row, col] from the (snapped) start to the (snapped) goal
+    length_cells: float  # sum of step lengths (1 or sqrt 2) [cells]
+    length_m: float  # length_cells * resolution [m]
+    start: NDArray[np.int64]  # (2,) cell the search started from (after snapping)
+    goal: NDArray[np.int64]  # (2,) cell the search ended at (after snapping)
+    start_snapped: bool = False  # the start was not traversable and was moved
+    goal_snapped: bool = False  # the goal was not traversable and was moved
+    method: str = 'astar'  # 'astar' | 'dijkstra' | 'none'
+    expansions: int = 0  # cells expanded by the A* part
+
+    @property
+    def snapped(self) -> bool:
+        """Whether the start or the goal was moved onto the nearest traversable cell."""
+        return self.start_snapped or self.goal_snapped
+
+
+def _check_mask(traversable: ArrayLike) -> NDArray[np.bool_]:
+    mask = np.asarray(traversable)
+    if mask.ndim != 2 or mask.size == 0:
+        msg = f'traversable must be a non-empty (rows, cols) array, got shape {mask.shape}'
+        raise PlanningError(msg)
+    return mask.astype(bool, copy=False)
+
+
+def _check_cell(cell: ArrayLike, shape: tuple[int, int], name: str) -> tuple[int, int]:
+    rc = np.asarray(cell).reshape(-1)
+    if rc.size != 2 or not np.all(np.isfinite(rc.astype(float))):
+        msg = f'{name} must be a [row, col] cell, got {cell!r}'
+        raise PlanningError(msg)
+    r, c = int(rc[0]), int(rc[1])
+    if not (0 <= r < shape[0] and 0 <= c < shape[1]):
+        msg = f'{name} cell {(r, c)} is outside the grid of shape {shape}'
+        raise PlanningError(msg)
+    return r, c
+
+
+def clearance_map(
+    states: ArrayLike, resolution: float, *, unknown_is_obstacle: bool = False
+) -> NDArray[np.float64]:
+    """Return the distance [m] from every cell centre to the nearest obstacle cell centre.
+
+    Obstacles are ``OCCUPIED`` cells (and ``UNKNOWN`` ones, and the outside of the grid, with
+    ``unknown_is_obstacle``); obstacle cells get 0, and every cell gets ``inf`` without obstacles.
+    """
+    s = np.asarray(states)
+    if s.ndim != 2:
+        msg = f'states must be a (rows, cols) array, got shape {s.shape}'
+        raise PlanningError(msg)
+    if not (math.isfinite(resolution) and resolution > 0):
+        msg = f'resolution must be > 0 and finite, got {resolution!r}'
+        raise PlanningError(msg)
+    obstacle = s == OCCUPIED
+    if unknown_is_obstacle:
+        obstacle = np.pad(obstacle | (s == UNKNOWN), 1, constant_values=True)
+    if not obstacle.any():
+        return np.full(s.shape, np.inf)
+    dist = ndimage.distance_transform_edt(~obstacle) * resolution
+    if unknown_is_obstacle:
+        dist = dist[1:-1, 1:-1]
+    return dist
+
+
+def inflate_with_clearance(
+    states: ArrayLike, resolution: float, radius: float, *, unknown_is_obstacle: bool = False
+) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """Return ``(traversable (rows, cols) bool, clearance (rows, cols) [m])``.
+
+    A cell is traversable if it is ``FREE`` and its clearance (centre to the nearest obstacle
+    cell centre, ``clearance_map``) is greater than ``radius`` [m]; pass the robot radius plus
+    the inflation margin.
+    """
+    clearance = clearance_map(states, resolution, unknown_is_obstacle=unknown_is_obstacle)
+    traversable = (np.asarray(states) == FREE) & (clearance > radius)
+    return traversable, clearance
+
+
+def inflate(
+    states: ArrayLike, resolution: float, radius: float, *, unknown_is_obstacle: bool = False
+) -> NDArray[np.bool_]:
+    """Return the ``(rows, cols)`` traversable mask of ``inflate_with_clearance``."""
+    return inflate_with_clearance(
+        states, resolution, radius, unknown_is_obstacle=unknown_is_obstacle
+    )[0]
+
+
+def snap_to_traversable(
+    traversable: ArrayLike, cell: ArrayLike, radius_cells: float = 6
+) -> tuple[int, int] | None:
+    """Return the traversable cell nearest to ``cell`` within ``radius_cells``, or None.
+
+    ``cell`` itself if it is traversable; ties go to the first cell in row-major order. Raises
+    ``PlanningError`` when ``cell`` lies outside the grid.
+    """
+    mask = _check_mask(traversable)
+    r, c = _check_cell(cell, mask.shape, 'cell')
+    if mask[r, c]:
+        return r, c
+    k = int(math.floor(radius_cells))
+    if k <= 0:
+        return None
+    r0, r1 = max(r - k, 0), min(r + k + 1, mask.shape[0])
+    c0, c1 = max(c - k, 0), min(c + k + 1, mask.shape[1])
+    rr, cc = np.nonzero(mask[r0:r1, c0:c1])
+    if rr.size == 0:
+        return None
+    d2 = (rr + r0 - r) ** 2 + (cc + c0 - c) ** 2
+    best = int(np.argmin(d2))
+    if d2[best] > radius_cells**2:
+        return None
+    return int(rr[best] + r0), int(cc[best] + c0)
+
+
+class GridGraph:
+    """The 8-connected, no-corner-cutting graph of a traversable mask, as a scipy CSR matrix.
+
+    Nodes are the traversable cells only (row-major order), so a local map that is mostly
+    unknown gives a small graph. Build it once per mask and query it many times
+    (``distances``, ``path``); for 400 x 400 cells, all traversable, building costs about 10 ms
+    and a full Dijkstra about 15 ms.
+    """
+
+    def __init__(self, traversable: ArrayLike) -> None:
+        mask = _check_mask(traversable)
+        self.traversable = mask
+        self.shape: tuple[int, int] = mask.shape  # type: ignore[assignment]
+        rows, cols = self.shape
+        self.cells = np.argwhere(mask)  # (n, 2) [row, col] of node i
+        n = len(self.cells)
+        self.ids = np.full(self.shape, -1, dtype=np.int32)  # node id of each cell, -1 if none
+        self.ids[mask] = np.arange(n, dtype=np.int32)
+        pad = np.pad(mask, 1, constant_values=False)
+        pad_ids = np.pad(self.ids, 1, constant_values=-1)
+        # (n, 8) neighbour flags and ids; nodes are in row-major order, so CSR rows come out
+        # sorted without a COO sort (built by hand for that speed).
+        ok = np.empty((n, 8), dtype=bool)
+        nbr = np.empty((n, 8), dtype=np.int32)
+        weights = np.empty(8)
+        for k, (dr, dc, length) in enumerate(_MOVES):
+            window = (slice(1 + dr, 1 + dr + rows), slice(1 + dc, 1 + dc + cols))
+            target = pad[window]
+            if dr and dc:
+                target = (
+                    target
+                    & pad[1 + dr : 1 + dr + rows, 1 : 1 + cols]
+                    & pad[1 : 1 + rows, 1 + dc : 1 + dc + cols]
+                )
+            ok[:, k] = target[mask]
+            nbr[:, k] = pad_ids[window][mask]
+            weights[k] = length
+        indices = nbr[ok]
+        data = np.broadcast_to(weights, (n, 8))[ok]
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(ok.sum(axis=1), out=indptr[1:])
+        self.matrix = csr_matrix((data, indices, indptr), shape=(n, n))
+
+    def distances(self, sources: ArrayLike, *, limit: float = np.inf) -> NDArray[np.float64]:
+        """Return ``(K, rows, cols)`` geodesic distances [cells] from ``(K, 2)`` source cells.
+
+        ``inf`` where unreachable, beyond ``limit`` [cells], or when the source is not traversable.
+        """
+        src = np.asarray(sources).reshape(-1, 2)
+        cells = [_check_cell(s, self.shape, 'source') for s in src]
+        out = np.full((len(cells), *self.shape), np.inf)
+        ok = [i for i, rc in enumerate(cells) if self.traversable[rc]]
+        if ok:
+            dist = csgraph.dijkstra(
+                self.matrix,
+                directed=True,
+                indices=[int(self.ids[cells[i]]) for i in ok],
+                limit=limit,
+            )
+            block = np.full((len(ok), *self.shape), np.inf)
+            block[:, self.traversable] = dist
+            out[ok] = block
+        return out
+
+    def path(
+        self, start: tuple[int, int], goal: tuple[int, int]
+    ) -> tuple[float, NDArray[np.int64]]:
+        """Return ``(length [cells], (K, 2) cells start..goal)``; ``(inf, empty)`` if none."""
+        empty = np.zeros((0, 2), dtype=np.int64)
+        if not (self.traversable[start] and self.traversable[goal]):
+            return math.inf, empty
+        s, g = int(self.ids[start]), int(self.ids[goal])
+        dist, pred = csgraph.dijkstra(
+            self.matrix, directed=True, indices=s, return_predecessors=True
+        )
+        if not math.isfinite(dist[g]):
+            return math.inf, empty
+        out = [g]
+        while out[-1] != s:
+            out.append(int(pred[out[-1]]))
+        out.reverse()
+        return float(dist[g]), self.cells[out].astype(np.int64)
+
+
+def distance_field(
+    traversable: ArrayLike, start: ArrayLike, *, snap_radius_cells: float = 6
+) -> NDArray[np.float64]:
+    """Return the ``(rows, cols)`` geodesic distance [cells] from ``start`` to every cell.
+
+    ``inf`` where unreachable; a non-traversable start is first snapped (``snap_to_traversable``);
+    all ``inf`` when that fails. Raises ``PlanningError`` when ``start`` is outside the grid.
+    """
+    mask = _check_mask(traversable)
+    cell = snap_to_traversable(mask, start, snap_radius_cells)
+    if cell is None:
+        return np.full(mask.shape, np.inf)
+    return GridGraph(mask).distances([cell])[0]
+
+
+def _octile(dr: int, dc: int) -> float:
+    a, b = abs(dr), abs(dc)
+    return max(a, b) + (SQRT2 - 1.0) * min(a, b)
+
+
+def _astar_budget(
+    mask: NDArray[np.bool_], start: tuple[int, int], goal: tuple[int, int], max_expansions: int
+) -> tuple[str, float, list[tuple[int, int]], int]:
+    """A* with heapq on a padded flat grid; returns ``(status, length, cells, expansions)``.
+
+    ``status`` is 'found', 'none' (the start's component holds no goal) or 'budget'. Written by
+    hand because scipy has no A*; the inner loop uses flat indices and precomputed offsets.
+    """
+    rows, cols = mask.shape
+    width = cols + 2
+    free = bytes(np.pad(mask, 1, constant_values=False).astype(np.uint8).ravel())
+    s = (start[0] + 1) * width + start[1] + 1
+    g = (goal[0] + 1) * width + goal[1] + 1
+    gr, gc = goal[0] + 1, goal[1] + 1
+    moves = []
+    for dr, dc, length in _MOVES:
+        corner = (dr * width, dc) if (dr and dc) else None
+        moves.append((dr * width + dc, length, corner))
+    diag = SQRT2 - 2.0
+    closed = bytearray(len(free))
+    cost = {s: 0.0}
+    came: dict[int, int] = {}
+    heap = [(_octile(start[0] - goal[0], start[1] - goal[1]), 0.0, s)]
+    expansions = 0
+    found = False
+    while heap:
+        _, _, u = heapq.heappop(heap)
+        if closed[u]:
+            continue
+        if u == g:
+            found = True
+            break
+        closed[u] = 1
+        expansions += 1
+        if expansions > max_expansions:
+            return 'budget', math.inf, [], expansions
+        gu = cost[u]
+        for off, length, corner in moves:
+            v = u + off
+            if not free[v] or closed[v]:
+                continue
+            if corner is not None and not (free[u + corner[0]] and free[u + corner[1]]):
+                continue
+            ng = gu + length
+            if ng < cost.get(v, math.inf):
+                cost[v] = ng
+                came[v] = u
+                vr, vc = divmod(v, width)
+                dr, dc = abs(vr - gr), abs(vc - gc)
+                h = dr + dc + diag * min(dr, dc)  # octile distance [cells]
+                heapq.heappush(heap, (ng + h, h, v))
+    if not found:
+        return 'none', math.inf, [], expansions
+    flat = [g]
+    while flat[-1] != s:
+        flat.append(came[flat[-1]])
+    flat.reverse()
+    cells = [(v // width - 1, v % width - 1) for v in flat]
+    return 'found', cost[g], cells, expansions
+
+
+def astar(
+    traversable: ArrayLike,
+    start: ArrayLike,
+    goal: ArrayLike,
+    *,
+    resolution: float,
+    snap_radius_cells: float = 6,
+    max_expansions: int = 3000,
+    graph: GridGraph | None = None,
+) -> PathResult:
+    """Return the shortest 8-connected path (no corner cutting) from ``start`` to ``goal`` cells.
+
+    A start or goal that is not traversable is moved to the nearest traversable cell within
+    ``snap_radius_cells`` (``start_snapped`` / ``goal_snapped``). Runs A* (octile heuristic) for
+    at most ``max_expansions`` expanded cells, then finishes with Dijkstra on ``graph`` (built
+    when not given; it must come from the same mask). No path: ``found=False``, never an
+    exception; a start or goal outside the grid raises ``PlanningError``.
+    """
+    mask = _check_mask(traversable)
+    if not (math.isfinite(resolution) and resolution > 0):
+        msg = f'resolution must be > 0 and finite, got {resolution!r}'
+        raise PlanningError(msg)
+    s0 = _check_cell(start, mask.shape, 'start')
+    g0 = _check_cell(goal, mask.shape, 'goal')
+    s = snap_to_traversable(mask, s0, snap_radius_cells)
+    g = snap_to_traversable(mask, g0, snap_radius_cells)
+    s_used = np.array(s if s is not None else s0, dtype=np.int64)
+    g_used = np.array(g if g is not None else g0, dtype=np.int64)
+
+    def result(found: bool, cells: ArrayLike, length: float, method: str, exp: int) -> PathResult:
+        arr = np.array(cells, dtype=np.int64).reshape(-1, 2)
+        return PathResult(
+            found=found,
+            cells=arr,
+            length_cells=float(length),
+            length_m=float(length) * resolution,
+            start=s_used,
+            goal=g_used,
+            start_snapped=s is not None and s != s0,
+            goal_snapped=g is not None and g != g0,
+            method=method,
+            expansions=exp,
+        )
+
+    if s is None or g is None:
+        return result(False, [], math.inf, 'none', 0)
+    if s == g:
+        return result(True, [s], 0.0, 'astar', 0)
+    status, length, cells, expansions = _astar_budget(mask, s, g, max_expansions)
+    if status == 'found':
+        return result(True, cells, length, 'astar', expansions)
+    if status == 'none':
+        return result(False, [], math.inf, 'astar', expansions)
+    if graph is None or graph.shape != mask.shape:
+        graph = GridGraph(mask)
+    length, path = graph.path(s, g)
+    if len(path) == 0:
+        return result(False, [], math.inf, 'dijkstra', expansions)
+    return result(True, path, length, 'dijkstra', expansions)
+
+
+def path_length_m(points: ArrayLike) -> float:
+    """Return the length [m] of the polyline through ``(K, 2)`` points [m] (0 for K < 2)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())

@@ -1,0 +1,579 @@
+"""Loop-closing scan matching (§3.2): direction histograms, eqs. 1 to 3, and ICP.
+
+A cloud's *direction histogram* counts, for each point, the direction of the line fitted to it
+and its two neighbours (mod 180 deg, 180 one-degree bins, normalised to sum 1). Two clouds of one
+place seen with headings differing by ``theta`` have histograms shifted by ``theta`` bins, so the
+best circular shift (eq. 2) is a rotation guess, up to the 180 deg ambiguity of a line direction:
+``theta`` and ``theta + pi`` are both tried.
+
+``match_scans`` then, for each heading guess, runs a correlative translation search on a
+likelihood field of the reference cloud (DESIGN.md §5: translation matters as much as heading),
+refines the best guesses with kiss-icp on a coarse-to-fine voxel pyramid (points lifted to 3D with
+``z = 0``; the result is projected back to SE(2)) and keeps the transform with the highest
+matching ratio (eq. 3).
+
+Convention: ``MatchResult.transform`` is the pose of the current cloud's frame in the reference
+cloud's frame, so ``reference ~ transform_points(transform, current)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from kiss_icp.pybind import kiss_icp_pybind
+from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from frontier_tree_explorer.core.errors import ScanMatchError
+from frontier_tree_explorer.core.geometry import transform_points, wrap_angle
+
+HISTOGRAM_BINS = 180
+MIN_POINTS = 10
+# D_B when the histograms share no bin (sum sqrt(h1 h2) = 0): -ln(1e-12), finite.
+MAX_BHATTACHARYYA = float(-np.log(1e-12))
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclasses.dataclass
+class MatchResult:
+    """The outcome of ``match_scans``."""
+
+    transform: FloatArray  # (3,) pose of the current frame in the reference frame [m, m, rad]
+    matching_ratio: float  # Cor(i, j) of eq. 3 at the requested correspondence distance
+    bhattacharyya_distance: float  # min over shifts of D_B (eq. 2's inverse similarity)
+    rotation_guess: float  # heading guess from the histograms [rad] (theta or theta + pi)
+    candidates_tried: int  # number of start poses refined by ICP
+    rmse: float  # RMS distance of the corresponding point pairs [m] (nan if none)
+
+
+# --------------------------------------------------------------------------------------------
+# Direction histogram (§3.2, Fig. 3)
+
+
+def sort_by_bearing(points: ArrayLike) -> FloatArray:
+    """Return ``(N, 2)`` points sorted by bearing ``atan2(y, x)`` about the frame's origin [m].
+
+    A merged cloud in the robot frame (front and rear scanners) is then in scan order, which the
+    direction histogram needs: it fits a line to each point and its two bearing neighbours.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    return pts[np.argsort(np.arctan2(pts[:, 1], pts[:, 0]), kind='stable')]
+
+
+def direction_histogram(
+    points: ArrayLike,
+    bins: int = HISTOGRAM_BINS,
+    *,
+    max_gap: float = 0.3,
+    gap_factor: float = 5.0,
+    sort: bool = True,
+) -> FloatArray:
+    """Return the ``(bins,)`` direction histogram of ``(N, 2)`` points [m], summing to 1.
+
+    For each point with neighbours ``i - 1`` and ``i + 1`` (circularly, in bearing order: the
+    points are sorted by ``atan2`` about the origin unless ``sort`` is False), the direction of
+    the least-squares line through the three points (principal axis of their scatter) is taken
+    mod 180 deg and counted in one of ``bins`` equal bins (bin ``k`` holds ``[k, k + 1)`` deg for
+    180 bins). Triples with a neighbour farther than ``max_gap`` [m] or than ``gap_factor`` times
+    the median neighbour spacing are skipped: there the three points are not on one surface.
+    Returns all zeros when no triple is usable.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if sort:
+        pts = sort_by_bearing(pts)
+    hist = np.zeros(bins)
+    if len(pts) < 3:
+        return hist
+    prev = np.roll(pts, 1, axis=0)
+    nxt = np.roll(pts, -1, axis=0)
+    gap_next = np.linalg.norm(nxt - pts, axis=1)  # spacing i -> i + 1
+    gap_prev = np.roll(gap_next, 1)  # spacing i - 1 -> i
+    limit = min(max_gap, gap_factor * float(np.median(gap_next)))
+    ok = (gap_prev <= limit) & (gap_next <= limit)
+    # Scatter matrix of each triple; its principal direction is 0.5 atan2(2 sxy, sxx - syy).
+    mean = (prev + pts + nxt) / 3.0
+    d = np.stack([prev - mean, pts - mean, nxt - mean])  # (3, N, 2)
+    sxx = np.sum(d[..., 0] ** 2, axis=0)
+    syy = np.sum(d[..., 1] ** 2, axis=0)
+    sxy = np.sum(d[..., 0] * d[..., 1], axis=0)
+    ok &= (sxx + syy) > 1e-18  # three coincident points have no direction
+    angle = 0.5 * np.arctan2(2.0 * sxy[ok], sxx[ok] - syy[ok])  # (-pi/2, pi/2]
+    k = np.floor(np.mod(np.degrees(angle), 180.0) * bins / 180.0).astype(int) % bins
+    hist = np.bincount(k, minlength=bins).astype(float)
+    total = hist.sum()
+    return hist / total if total > 0 else hist
+
+
+def bhattacharyya_distance(h1: ArrayLike, h2: ArrayLike) -> float:
+    """Return ``D_B(H1, H2) = -ln sum_k sqrt(h1(k) h2(k))`` (eq. 1), in ``[0, MAX_BHATTACHARYYA]``."""
+    bc = float(np.sum(np.sqrt(np.asarray(h1, dtype=float) * np.asarray(h2, dtype=float))))
+    return float(min(max(-np.log(max(bc, 1e-12)), 0.0), MAX_BHATTACHARYYA))
+
+
+def _shift_coefficients(root_h: FloatArray, root_stored: FloatArray) -> FloatArray:
+    """Return ``(M, bins)``: ``c[m, s] = sum_k sqrt(h(k)) sqrt(stored_m(k - s))`` (circular)."""
+    n = root_h.shape[-1]
+    # Circular cross-correlation by FFT: ifft(F(a) conj(F(b)))[s] = sum_k a(k) b(k - s).
+    spec = np.fft.rfft(root_h)[None, :] * np.conj(np.fft.rfft(root_stored, axis=1))
+    return np.fft.irfft(spec, n=n, axis=1)
+
+
+def search_histograms(h: ArrayLike, stored: ArrayLike) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Return ``(distances (M,), shifts (M,))``: eq. 2's minimum over shifts for each stored row.
+
+    ``distances[m] = min_s D_B(h, roll(stored[m], s))`` and ``shifts[m]`` is the minimising
+    ``s`` in ``1..bins`` (``bins`` meaning no shift), so that ``h ~ roll(stored[m], s)``: when
+    ``h`` is the reference and ``stored`` the current histograms, ``s`` [deg] is the rotation of
+    the current cloud into the reference frame, mod 180 deg. Vectorised over rows and shifts.
+    """
+    hh = np.asarray(h, dtype=float)
+    st = np.asarray(stored, dtype=float)
+    if st.ndim == 1:
+        st = st[None, :]
+    if st.shape[0] == 0:
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    bins = hh.shape[-1]
+    coeff = _shift_coefficients(np.sqrt(np.clip(hh, 0.0, None)), np.sqrt(np.clip(st, 0.0, None)))
+    best = np.argmax(coeff, axis=1)
+    bc = coeff[np.arange(len(st)), best]
+    distances = np.clip(-np.log(np.maximum(bc, 1e-12)), 0.0, MAX_BHATTACHARYYA)  # eq. 1
+    shifts = np.where(best == 0, bins, best).astype(np.int64)
+    return distances, shifts
+
+
+def similarity(h1: ArrayLike, h2: ArrayLike) -> tuple[float, int, float]:
+    """Return ``(SimD, best_shift_deg, best_distance)`` of eq. 2 for two histograms.
+
+    ``SimD(H1, H2) = [min over dtheta = 1..180 of D_B(H1, H2 shifted by dtheta)]^-1`` (inf when
+    the best distance is 0); ``H1 ~ roll(H2, best_shift)``.
+    """
+    distances, shifts = search_histograms(h1, np.asarray(h2, dtype=float)[None, :])
+    best = float(distances[0])
+    sim = math.inf if best <= 0.0 else 1.0 / best  # eq. 2
+    return sim, int(shifts[0]), best
+
+
+def _heading_guesses(
+    h_ref: FloatArray, h_cur: FloatArray, count: int, separation: int = 10
+) -> tuple[list[float], float]:
+    """Return up to ``2 count`` heading guesses [rad] (best shifts and +pi) and the best D_B."""
+    coeff = _shift_coefficients(np.sqrt(h_ref), np.sqrt(h_cur)[None, :])[0]
+    bins = len(coeff)
+    # Local maxima of the Bhattacharyya coefficient over the circular shift axis, strongest
+    # first, keeping only peaks at least ``separation`` bins from a stronger kept one (noise
+    # splits one peak into neighbouring maxima; rectilinear rooms give peaks 90 deg apart).
+    maxima = np.flatnonzero((coeff >= np.roll(coeff, 1)) & (coeff >= np.roll(coeff, -1)))
+    maxima = maxima[np.argsort(-coeff[maxima], kind='stable')]
+    kept: list[int] = []
+    for s in maxima:
+        if len(kept) == count:
+            break
+        if all(min(abs(s - k), bins - abs(s - k)) >= separation for k in kept):
+            kept.append(int(s))
+    peaks = np.array(kept, dtype=int)
+    if len(peaks) == 0:
+        peaks = np.array([int(np.argmax(coeff))])
+    best = float(np.clip(-np.log(max(float(coeff[peaks[0]]), 1e-12)), 0.0, MAX_BHATTACHARYYA))
+    guesses: list[float] = []
+    for s in peaks:
+        theta = math.radians(float(s) * 180.0 / bins)
+        guesses.extend([float(wrap_angle(theta)), float(wrap_angle(theta + math.pi))])
+    return guesses, best
+
+
+# --------------------------------------------------------------------------------------------
+# Matching ratio (eq. 3)
+
+
+def matching_ratio(
+    reference: ArrayLike, current_transformed: ArrayLike, correspondence_distance: float = 0.1
+) -> float:
+    """Return ``Cor(i, j) = C_ij / min(N_i, N_j)`` (eq. 3), clipped to at most 1.
+
+    ``C_ij`` is the number of points of ``current_transformed`` (already in the reference frame)
+    with a ``reference`` point within ``correspondence_distance`` [m].
+    """
+    ref = np.asarray(reference, dtype=float).reshape(-1, 2)
+    cur = np.asarray(current_transformed, dtype=float).reshape(-1, 2)
+    if len(ref) == 0 or len(cur) == 0:
+        return 0.0
+    dist, _ = cKDTree(ref).query(cur, k=1, distance_upper_bound=correspondence_distance)
+    c = int(np.count_nonzero(np.isfinite(dist)))
+    return min(1.0, c / min(len(ref), len(cur)))  # eq. 3
+
+
+# --------------------------------------------------------------------------------------------
+# Translation search on a likelihood field
+
+
+class _LikelihoodField:
+    """A truncated-Gaussian likelihood field of the reference points on a raster [m]."""
+
+    def __init__(self, reference: FloatArray, resolution: float, margin: float, sigma: float):
+        self.resolution = resolution
+        self.origin = reference.min(axis=0) - margin
+        shape = np.ceil((reference.max(axis=0) + margin - self.origin) / resolution).astype(int)
+        shape = shape + 1
+        occupied = np.zeros((shape[1], shape[0]), dtype=bool)  # [row = y, col = x]
+        cells = np.floor((reference - self.origin) / resolution).astype(int)
+        occupied[cells[:, 1], cells[:, 0]] = True
+        # scipy's EDT of the free cells is the distance to the nearest reference cell.
+        dist = ndimage.distance_transform_edt(~occupied) * resolution
+        self.field = np.exp(-0.5 * (dist / sigma) ** 2)
+        self.field[dist > 3.0 * sigma] = 0.0
+
+    def best_offsets(
+        self, points: FloatArray, window: float, count: int
+    ) -> tuple[FloatArray, FloatArray]:
+        """Score every ``(dx, dy)`` on the raster within ``+-window`` [m]; return the best."""
+        res = self.resolution
+        steps = int(round(window / res))
+        offs = np.arange(-steps, steps + 1)
+        cells = np.floor((points - self.origin) / res).astype(int)  # (M, 2) [col, row]
+        rows, cols = self.field.shape
+        # Pad the field with zeros so that every shifted cell of a point that can reach the
+        # field stays inside the array; points farther out score 0 whatever the shift.
+        pad = 2 * steps + 1
+        field = np.pad(self.field, pad)
+        inside = (
+            (cells[:, 0] >= -steps - 1) & (cells[:, 0] <= cols + steps)
+            & (cells[:, 1] >= -steps - 1) & (cells[:, 1] <= rows + steps)
+        )
+        c = cells[inside, 0] + pad
+        r = cells[inside, 1] + pad
+        # score[i, j] = sum over points of field[r + offs[i], c + offs[j]], vectorised.
+        sub = field[r[:, None, None] + offs[None, :, None], c[:, None, None] + offs[None, None, :]]
+        score = sub.sum(axis=0) / max(len(points), 1)  # mean likelihood per point
+        flat = np.argsort(score, axis=None)[::-1][:count]
+        ii, jj = np.unravel_index(flat, score.shape)
+        return np.stack([offs[jj] * res, offs[ii] * res], axis=1), score[ii, jj]
+
+
+# --------------------------------------------------------------------------------------------
+# ICP with kiss-icp on a voxel pyramid
+
+
+def _lift(points: FloatArray) -> FloatArray:
+    return np.column_stack([points, np.zeros(len(points))])
+
+
+def _se2_to_matrix(pose: ArrayLike) -> FloatArray:
+    x, y, t = np.asarray(pose, dtype=float)
+    m = np.eye(4)
+    c, s = math.cos(t), math.sin(t)
+    m[:2, :2] = [[c, -s], [s, c]]
+    m[0, 3], m[1, 3] = x, y
+    return m
+
+
+def _matrix_to_se2(m: FloatArray) -> FloatArray:
+    """Project a 4x4 rigid transform onto SE(2): ``(x, y, yaw)``."""
+    return np.array([m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])])
+
+
+class _Pyramid:
+    """kiss-icp voxel hash maps of one reference cloud, coarse to fine, and a registration."""
+
+    def __init__(self, reference: FloatArray, voxel_sizes: Sequence[float]):
+        self.voxel_sizes = [float(v) for v in voxel_sizes]
+        ref3 = kiss_icp_pybind._Vector3dVector(_lift(reference))
+        self.maps = []
+        for v in self.voxel_sizes:
+            vmap = kiss_icp_pybind._VoxelHashMap(
+                voxel_size=v, max_distance=1e6, max_points_per_voxel=20
+            )
+            vmap._add_points(ref3)
+            self.maps.append(vmap)
+        # One thread: the machine's cores are shared; the clouds are small.
+        self.registration = kiss_icp_pybind._Registration(
+            max_num_iterations=15, convergence_criterion=1e-3, max_num_threads=1
+        )
+
+    def sources(self, current: FloatArray) -> list[kiss_icp_pybind._Vector3dVector]:
+        """Return ``current`` lifted to 3D and downsampled to half of each stage's voxel size."""
+        cur3 = kiss_icp_pybind._Vector3dVector(_lift(current))
+        return [kiss_icp_pybind._voxel_down_sample(cur3, 0.5 * v) for v in self.voxel_sizes]
+
+    def align(
+        self,
+        sources: list[kiss_icp_pybind._Vector3dVector],
+        start: ArrayLike,
+        stages: slice = slice(None),
+    ) -> FloatArray:
+        """Refine the SE(2) pose ``start`` of the current cloud in the reference frame.
+
+        ``sources`` come from ``sources``; ``stages`` selects the pyramid levels to run.
+        """
+        m = _se2_to_matrix(start)
+        levels = list(zip(self.voxel_sizes, self.maps, sources, strict=True))[stages]
+        for v, vmap, src in levels:
+            # kiss-icp looks for neighbours only in the 27 voxels around a point, so each stage
+            # corrects errors up to about one voxel; the next, finer stage starts from its result.
+            m = self.registration._align_points_to_map(
+                points=src,
+                voxel_map=vmap,
+                initial_guess=m,
+                max_correspondance_distance=2.0 * v,
+                kernel=v / 3.0,
+            )
+        pose = _matrix_to_se2(m)
+        pose[2] = wrap_angle(pose[2])
+        return pose
+
+
+def _rmse(reference_tree: cKDTree, moved: FloatArray, distance: float) -> float:
+    dist, _ = reference_tree.query(moved, k=1, distance_upper_bound=distance)
+    good = np.isfinite(dist)
+    return float(np.sqrt(np.mean(dist[good] ** 2))) if np.any(good) else math.nan
+
+
+def match_scans(
+    reference: ArrayLike,
+    current: ArrayLike,
+    initial_guess: ArrayLike | None = None,
+    *,
+    correspondence_distance: float = 0.1,
+    voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
+    translation_search: bool = True,
+    translation_window: float = 1.0,
+    translation_resolution: float = 0.1,
+    heading_peaks: int = 2,
+    refine_starts: int = 2,
+) -> MatchResult:
+    """Match ``current`` (M, 2) against ``reference`` (N, 2) [m]; return the best ``MatchResult``.
+
+    Start poses: ``initial_guess`` (3,) if given, and the histogram's ``heading_peaks`` best
+    shifts, each as ``theta`` and ``theta + pi``, placed at the guess's translation (or 0). With
+    ``translation_search`` each heading's translation is first chosen by a correlative search on
+    the reference's likelihood field (raster ``translation_resolution`` [m], offsets within
+    ``+-translation_window`` [m]). Every start runs the coarse levels of ``voxel_pyramid`` [m]
+    (kiss-icp); the ``refine_starts`` best by matching ratio run the fine levels, and the result
+    with the highest matching ratio (eq. 3, at ``correspondence_distance`` [m]) wins. Raises
+    ``ScanMatchError`` for fewer than 10 finite points in either cloud.
+    """
+    ref = np.asarray(reference, dtype=float).reshape(-1, 2)
+    cur = np.asarray(current_transformed, dtype=float).reshape(-1, 2)
+    if len(ref) == 0 or len(cur) == 0:
+        return 0.0
+    dist, _ = cKDTree(ref).query(cur, k=1, distance_upper_bound=correspondence_distance)
+    c = int(np.count_nonzero(np.isfinite(dist)))
+    return min(1.0, c / min(len(ref), len(cur)))  # eq. 3
+
+
+# --------------------------------------------------------------------------------------------
+# Translation search on a likelihood field
+
+
+class _LikelihoodField:
+    """A truncated-Gaussian likelihood field of the reference points on a raster [m]."""
+
+    def __init__(self, reference: FloatArray, resolution: float, margin: float, sigma: float):
+        self.resolution = resolution
+        self.origin = reference.min(axis=0) - margin
+        shape = np.ceil((reference.max(axis=0) + margin - self.origin) / resolution).astype(int)
+        shape = shape + 1
+        occupied = np.zeros((shape[1], shape[0]), dtype=bool)  # [row = y, col = x]
+        cells = np.floor((reference - self.origin) / resolution).astype(int)
+        occupied[cells[:, 1], cells[:, 0]] = True
+        # scipy's EDT of the free cells is the distance to the nearest reference cell.
+        dist = ndimage.distance_transform_edt(~occupied) * resolution
+        self.field = np.exp(-0.5 * (dist / sigma) ** 2)
+        self.field[dist > 3.0 * sigma] = 0.0
+
+    def best_offsets(
+        self, points: FloatArray, window: float, count: int
+    ) -> tuple[FloatArray, FloatArray]:
+        """Score every ``(dx, dy)`` on the raster within ``+-window`` [m]; return the best."""
+        res = self.resolution
+        steps = int(round(window / res))
+        offs = np.arange(-steps, steps + 1)
+        cells = np.floor((points - self.origin) / res).astype(int)  # (M, 2) [col, row]
+        rows, cols = self.field.shape
+        # Pad the field with zeros so that every shifted cell of a point that can reach the
+        # field stays inside the array; points farther out score 0 whatever the shift.
+        pad = 2 * steps + 1
+        field = np.pad(self.field, pad)
+        inside = (
+            (cells[:, 0] >= -steps - 1) & (cells[:, 0] <= cols + steps)
+            & (cells[:, 1] >= -steps - 1) & (cells[:, 1] <= rows + steps)
+        )
+        c = cells[inside, 0] + pad
+        r = cells[inside, 1] + pad
+        # score[i, j] = sum over points of field[r + offs[i], c + offs[j]], vectorised.
+        sub = field[r[:, None, None] + offs[None, :, None], c[:, None, None] + offs[None, None, :]]
+        score = sub.sum(axis=0) / max(len(points), 1)  # mean likelihood per point
+        flat = np.argsort(score, axis=None)[::-1][:count]
+        ii, jj = np.unravel_index(flat, score.shape)
+        return np.stack([offs[jj] * res, offs[ii] * res], axis=1), score[ii, jj]
+
+
+# --------------------------------------------------------------------------------------------
+# ICP with kiss-icp on a voxel pyramid
+
+
+def _lift(points: FloatArray) -> FloatArray:
+    return np.column_stack([points, np.zeros(len(points))])
+
+
+def _se2_to_matrix(pose: ArrayLike) -> FloatArray:
+    x, y, t = np.asarray(pose, dtype=float)
+    m = np.eye(4)
+    c, s = math.cos(t), math.sin(t)
+    m[:2, :2] = [[c, -s], [s, c]]
+    m[0, 3], m[1, 3] = x, y
+    return m
+
+
+def _matrix_to_se2(m: FloatArray) -> FloatArray:
+    """Project a 4x4 rigid transform onto SE(2): ``(x, y, yaw)``."""
+    return np.array([m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])])
+
+
+class _Pyramid:
+    """kiss-icp voxel hash maps of one reference cloud, coarse to fine, and a registration."""
+
+    def __init__(self, reference: FloatArray, voxel_sizes: Sequence[float]):
+        self.voxel_sizes = [float(v) for v in voxel_sizes]
+        ref3 = kiss_icp_pybind._Vector3dVector(_lift(reference))
+        self.maps = []
+        for v in self.voxel_sizes:
+            vmap = kiss_icp_pybind._VoxelHashMap(
+                voxel_size=v, max_distance=1e6, max_points_per_voxel=20
+            )
+            vmap._add_points(ref3)
+            self.maps.append(vmap)
+        # One thread: the machine's cores are shared; the clouds are small.
+        self.registration = kiss_icp_pybind._Registration(
+            max_num_iterations=15, convergence_criterion=1e-3, max_num_threads=1
+        )
+
+    def sources(self, current: FloatArray) -> list[kiss_icp_pybind._Vector3dVector]:
+        """Return ``current`` lifted to 3D and downsampled to half of each stage's voxel size."""
+        cur3 = kiss_icp_pybind._Vector3dVector(_lift(current))
+        return [kiss_icp_pybind._voxel_down_sample(cur3, 0.5 * v) for v in self.voxel_sizes]
+
+    def align(
+        self,
+        sources: list[kiss_icp_pybind._Vector3dVector],
+        start: ArrayLike,
+        stages: slice = slice(None),
+    ) -> FloatArray:
+        """Refine the SE(2) pose ``start`` of the current cloud in the reference frame.
+
+        ``sources`` come from ``sources``; ``stages`` selects the pyramid levels to run.
+        """
+        m = _se2_to_matrix(start)
+        levels = list(zip(self.voxel_sizes, self.maps, sources, strict=True))[stages]
+        for v, vmap, src in levels:
+            # kiss-icp looks for neighbours only in the 27 voxels around a point, so each stage
+            # corrects errors up to about one voxel; the next, finer stage starts from its result.
+            m = self.registration._align_points_to_map(
+                points=src,
+                voxel_map=vmap,
+                initial_guess=m,
+                max_correspondance_distance=2.0 * v,
+                kernel=v / 3.0,
+            )
+        pose = _matrix_to_se2(m)
+        pose[2] = wrap_angle(pose[2])
+        return pose
+
+
+def _rmse(reference_tree: cKDTree, moved: FloatArray, distance: float) -> float:
+    dist, _ = reference_tree.query(moved, k=1, distance_upper_bound=distance)
+    good = np.isfinite(dist)
+    return float(np.sqrt(np.mean(dist[good] ** 2))) if np.any(good) else math.nan
+
+
+def match_scans(
+    reference: ArrayLike,
+    current: ArrayLike,
+    initial_guess: ArrayLike | None = None,
+    *,
+    correspondence_distance: float = 0.1,
+    voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
+    translation_search: bool = True,
+    translation_window: float = 1.0,
+    translation_resolution: float = 0.1,
+    heading_peaks: int = 2,
+    refine_starts: int = 2,
+) -> MatchResult:
+    """Match ``current`` (M, 2) against ``reference`` (N, 2) [m]; return the best ``MatchResult``.
+
+    Start poses: ``initial_guess`` (3,) if given, and the histogram's ``heading_peaks`` best
+    shifts, each as ``theta`` and ``theta + pi``. With ``translation_search`` each start's
+    translation is first chosen by a correlative search on the reference's likelihood field
+    (raster ``translation_resolution`` [m], offsets within ``+-translation_window`` [m] of the
+    start); the ``max_icp_starts`` best-scoring starts (plus ``initial_guess``) are refined by
+    kiss-icp on ``voxel_pyramid`` [m] and the result with the highest matching ratio (eq. 3, at
+    ``correspondence_distance`` [m]) wins. Raises ``ScanMatchError`` for fewer than 10 points.
+    """
+    ref = np.asarray(reference, dtype=float).reshape(-1, 2)
+    cur = np.asarray(current, dtype=float).reshape(-1, 2)
+    ref = ref[np.all(np.isfinite(ref), axis=1)]
+    cur = cur[np.all(np.isfinite(cur), axis=1)]
+    if len(ref) < MIN_POINTS or len(cur) < MIN_POINTS:
+        msg = (
+            f'cannot match clouds of {len(ref)} and {len(cur)} points: '
+            f'need at least {MIN_POINTS} each'
+        )
+        raise ScanMatchError(msg)
+    if not voxel_pyramid:
+        msg = 'voxel_pyramid must hold at least one voxel size [m]'
+        raise ScanMatchError(msg)
+
+    h_ref = direction_histogram(ref)
+    h_cur = direction_histogram(cur)
+    headings, best_db = _heading_guesses(h_ref, h_cur, max(1, heading_peaks))
+
+    starts: list[tuple[FloatArray, float]] = []  # (pose, rotation guess [rad])
+    centre = np.zeros(2) if initial_guess is None else np.asarray(initial_guess, float)[:2]
+    if translation_search:
+        field = _LikelihoodField(
+            ref, translation_resolution, translation_window + 0.5, sigma=translation_resolution
+        )
+        # A raster of translation_resolution needs no more than a few hundred points.
+        thin = cur[:: max(1, len(cur) // 200)]
+        for theta in headings:
+            moved = transform_points([centre[0], centre[1], theta], thin)
+            offs, _ = field.best_offsets(moved, translation_window, 1)
+            starts.append((np.array([centre[0] + offs[0, 0], centre[1] + offs[0, 1], theta]), theta))
+    else:
+        starts = [(np.array([centre[0], centre[1], theta]), theta) for theta in headings]
+    if initial_guess is not None:
+        guess = np.asarray(initial_guess, dtype=float).reshape(3)
+        starts.insert(0, (guess, float(guess[2])))
+
+    # Coarse levels (voxels above 0.15 m, at least the first) for every start; the finer levels
+    # only for the ``refine_starts`` starts with the best matching ratio after the coarse ones.
+    pyramid = _Pyramid(ref, voxel_pyramid)
+    sources = pyramid.sources(cur)
+    n_coarse = max(1, sum(1 for v in pyramid.voxel_sizes if v > 0.15))
+    coarse = []
+    for start, theta in starts:
+        pose = pyramid.align(sources, start, slice(0, n_coarse))
+        ratio = matching_ratio(ref, transform_points(pose, cur), correspondence_distance)
+        coarse.append((ratio, pose, theta))
+    coarse.sort(key=lambda item: -item[0])
+    best: tuple[float, FloatArray, float] | None = None
+    for _, pose0, theta in coarse[: max(1, refine_starts)]:
+        pose = pyramid.align(sources, pose0, slice(n_coarse, None))
+        ratio = matching_ratio(ref, transform_points(pose, cur), correspondence_distance)
+        if best is None or ratio > best[0]:
+            best = (ratio, pose, theta)
+    assert best is not None
+    ratio, pose, theta = best
+    rmse = _rmse(cKDTree(ref), transform_points(pose, cur), correspondence_distance)
+    return MatchResult(
+        transform=pose,
+        matching_ratio=ratio,
+        bhattacharyya_distance=best_db,
+        rotation_guess=theta,
+        candidates_tried=len(starts),
+        rmse=rmse,
+    )

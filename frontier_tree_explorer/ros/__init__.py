@@ -1,0 +1,1 @@
+"""Thin rclpy adapters: message conversions, parameters, the explorer and fake-robot nodes."""

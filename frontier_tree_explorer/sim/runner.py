@@ -1,0 +1,173 @@
+"""The headless loop: the ``Explorer`` facade driving the simulated P3-DX to completion.
+
+At each arrival the runner takes both scans, merges them into one cloud, calls
+``Explorer.step``, and drives the robot along the returned path (in the odometry frame, so the
+odometry noise accumulates while the ground truth is kept apart). It then scores the run against
+the ground truth: coverage, map IoU, node pose errors and false loop closings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from frontier_tree_explorer.core.config import ExplorerConfig
+from frontier_tree_explorer.core.explorer import Decision, Explorer, Observation
+from frontier_tree_explorer.core.geometry import as_pose, relative, wrap_angle
+from frontier_tree_explorer.core.scan import PoseInterpolator, merge_scans
+from frontier_tree_explorer.sim import metrics
+from frontier_tree_explorer.sim.maps import GroundTruthMap, reachable_free
+from frontier_tree_explorer.sim.world import Simulator
+
+LOG = logging.getLogger(__name__)
+
+# A loop closing whose observation is off the ground truth's relative pose by more than this is
+# counted as false [m], [rad].
+FALSE_LOOP_TRANSLATION = 0.3
+FALSE_LOOP_ROTATION = np.deg2rad(5.0)
+# Longest time the robot may take to follow one path before it counts as blocked [s].
+MAX_LEG_TIME = 600.0
+
+SUMMARY_KEYS = (
+    'completed', 'strategy', 'travel_distance_cells', 'travel_distance_m', 'movements', 'nodes',
+    'active_nodes', 'accidental_loop_closings', 'induced_loop_closings', 'false_loop_closings',
+    'local_maps_final', 'local_maps_per_step', 'coverage', 'map_iou', 'node_pose_error_m_median',
+    'unreachable_targets', 'decisions', 'decision_time_ms_median', 'sim_time_s', 'wall_time_s',
+)
+
+
+@dataclasses.dataclass
+class RunResult:
+    """A finished run: the summary (``SUMMARY_KEYS``) and what the pictures need."""
+
+    summary: dict
+    explorer: Explorer
+    true_path: NDArray[np.float64]  # (K, 2) the robot's true positions in the world [m]
+    coverage_curve: list[tuple[float, float]]  # (travel distance [m], coverage) per step
+    start_pose: NDArray[np.float64]  # (3,) true start pose = the map frame in the world
+
+
+def observe(sim: Simulator, config: ExplorerConfig) -> Observation:
+    """Take both scans at the robot's current pose and merge them into one 360 degree cloud."""
+    odometry = PoseInterpolator([sim.time], [sim.odom_pose])
+    front, rear = sim.scan('front'), sim.scan('rear')
+    cloud = merge_scans(
+        [front, rear], [config.scan.front_mount, config.scan.rear_mount], odometry, sim.time,
+        max_range=config.scan.max_range,
+    )
+    return Observation(cloud.points, cloud.free_endpoints, sim.odom_pose.copy(), sim.time)
+
+
+def run_exploration(
+    gt: GroundTruthMap,
+    config: ExplorerConfig,
+    start_pose: ArrayLike,
+    *,
+    coverage_every: int = 0,
+    on_step: Callable[[int, Decision], None] | None = None,
+) -> RunResult:
+    """Explore ``gt`` from ``start_pose`` (3,) [m, m, rad] and score the run.
+
+    ``coverage_every`` > 0 records the coverage every that many steps (for coverage curves).
+    """
+    wall0 = time.perf_counter()
+    start = as_pose(start_pose)
+    sim = Simulator(gt, config, start)
+    explorer = Explorer(config)
+    reachable = reachable_free(gt, start[:2], config.robot.radius)
+    true_path = [sim.true_pose[:2].copy()]
+    true_at_step: dict[int, NDArray[np.float64]] = {}
+    node_truth: dict[int, NDArray[np.float64]] = {}
+    decision_ms: list[float] = []
+    curve: list[tuple[float, float]] = []
+    travel_m = 0.0
+    movements = 0
+    decision = None
+    while True:
+        obs = observe(sim, config)
+        decision = explorer.step(obs)
+        true_at_step[explorer.steps] = sim.true_pose.copy()
+        current = explorer.current_node
+        if current is not None and current not in node_truth:
+            node_truth[current] = sim.true_pose.copy()
+        decision_ms.append(decision.decision_time_ms)
+        if coverage_every and explorer.steps % coverage_every == 0:
+            curve.append((travel_m, _coverage(explorer, config, gt, start, reachable)))
+        if on_step is not None:
+            on_step(explorer.steps, decision)
+        if decision.complete or decision.target_node is None:
+            break
+        follow = sim.follow_path(decision.path, max_time=MAX_LEG_TIME)
+        travel_m += decision.path_length_m
+        movements += 1
+        true_path.append(sim.true_pose[:2].copy())
+        if follow.blocked or not follow.reached:
+            explorer.report_unreachable()
+    final_coverage = _coverage(explorer, config, gt, start, reachable)
+    if coverage_every:
+        curve.append((travel_m, final_coverage))
+    stats = explorer.stats()
+    summary = {
+        'completed': bool(decision.complete),
+        'strategy': config.explore.strategy,
+        'travel_distance_cells': travel_m / config.grid.resolution,
+        'travel_distance_m': travel_m,
+        'movements': movements,
+        'nodes': int(stats['nodes']),
+        'active_nodes': int(stats['active_nodes']),
+        'accidental_loop_closings': int(stats['accidental_loop_closings']),
+        'induced_loop_closings': int(stats['induced_loop_closings']),
+        'false_loop_closings': _false_loop_closings(explorer, node_truth, true_at_step),
+        'local_maps_final': int(stats['local_maps']),
+        'local_maps_per_step': list(explorer.local_maps_per_step),
+        'coverage': final_coverage,
+        'map_iou': _map_iou(explorer, config, gt, start),
+        'node_pose_error_m_median': _node_pose_error(explorer, node_truth, start),
+        'unreachable_targets': int(stats['unreachable_targets']),
+        'decisions': explorer.steps,
+        'decision_time_ms_median': float(np.median(decision_ms)) if decision_ms else 0.0,
+        'sim_time_s': float(sim.time),
+        'wall_time_s': time.perf_counter() - wall0,
+    }
+    return RunResult(summary, explorer, np.array(true_path), curve, start)
+
+
+def _coverage(explorer, config, gt, start, reachable) -> float:
+    return float(metrics.coverage(
+        explorer.global_map(), start, gt, reachable, config.grid.free_probability
+    ))
+
+
+def _map_iou(explorer, config, gt, start) -> float:
+    return float(metrics.map_iou(explorer.global_map(), start, gt, config.grid.free_probability))
+
+
+def _node_pose_error(explorer: Explorer, node_truth, start) -> float:
+    """Median distance [m] between estimated and true node positions (map frame)."""
+    poses = explorer.node_poses()
+    errors = [
+        float(np.hypot(*(poses[n][:2] - relative(start, truth)[:2])))
+        for n, truth in node_truth.items() if n in poses
+    ]
+    return float(np.median(errors)) if errors else 0.0
+
+
+def _false_loop_closings(explorer: Explorer, node_truth, true_at_step) -> int:
+    """Count loop closings whose observation disagrees with the ground truth."""
+    count = 0
+    for closure in explorer.loop_closures:
+        if closure.node not in node_truth or closure.step not in true_at_step:
+            continue
+        truth = relative(node_truth[closure.node], true_at_step[closure.step])
+        err_t = float(np.hypot(*(closure.z[:2] - truth[:2])))
+        err_r = abs(float(wrap_angle(closure.z[2] - truth[2])))
+        if err_t > FALSE_LOOP_TRANSLATION or err_r > FALSE_LOOP_ROTATION:
+            LOG.warning('false loop closing at node %d: off by %.2f m, %.1f deg',
+                        closure.node, err_t, np.rad2deg(err_r))
+            count += 1
+    return count

@@ -1,0 +1,1 @@
+"""Command-line tools: the headless simulator, the bench, bag record/replay, CARMEN conversion."""
