@@ -55,7 +55,7 @@ class GridConfig:
     log_odds_min: float = -4.0
     log_odds_max: float = 4.0
     occupied_probability: float = 0.65  # P(O) above this: occupied
-    free_probability: float = 0.35  # P(O) below this: free
+    free_probability: float = 0.42  # P(O) below this: free (one beam through a cell: 0.40)
 
 
 @dataclasses.dataclass
@@ -79,6 +79,8 @@ class LoopClosingConfig:
     )  # kiss-icp voxel sizes, coarse to fine [m]
     max_candidates: int = 5  # ICP runs on at most this many histogram candidates
     max_candidate_distance: float = 4.0  # skip candidates farther by the tree [m]
+    max_translation_correction: float = 1.5  # reject a match this far from the estimate [m]
+    max_rotation_correction: float = 0.5  # reject a match this far off in heading [rad]
 
 
 @dataclasses.dataclass
@@ -284,6 +286,7 @@ def validate(cfg: ExplorerConfig) -> None:
         'grid.resolution', 'grid.margin', 'grid.log_odds_occupied', 'grid.log_odds_max',
         'frontier.bin_width_deg', 'frontier.standoff', 'loop_closing.max_bhattacharyya',
         'loop_closing.correspondence_distance', 'loop_closing.max_candidate_distance',
+        'loop_closing.max_translation_correction', 'loop_closing.max_rotation_correction',
         'known.entropy_limit', 'explore.potential_scale', 'sim.scanner_fov_deg',
         'sim.scanner_max_range', 'sim.dt', 'sim.scan_rate', 'node.sensor_timeout',
         'node.collision_distance', 'node.goal_tolerance', 'node.status_period',

@@ -41,7 +41,6 @@ from frontier_tree_explorer.core.geometry import (
     inverse,
     relative,
     transform_points,
-    wrap_angle,
 )
 from frontier_tree_explorer.core.grid import FREE, LocalGrid, merge_grids
 from frontier_tree_explorer.core.iekf import correct_loop
@@ -241,6 +240,7 @@ class Explorer:
             target = self._passive_target(est)
         if target is None or self._blocked:
             self._robot_in_node = est
+            self._relocalize(cloud)
             return None, []
         if target.revisit:
             return self._arrive_revisit(target.node, cloud, est), []
@@ -260,6 +260,23 @@ class Explorer:
         child = self.tree.add_child(self._current, est, float(np.hypot(est[0], est[1])))
         self._pose_cache = None
         return TargetChoice(node=child, reason='passive', revisit=False)
+
+    def _relocalize(self, cloud: NDArray[np.float64]) -> None:
+        """After a blocked move: match the cloud against the nearest visited node's cloud.
+
+        Odometry drift is what makes a robot bump into a door frame on a long path; planning again
+        from the drifted estimate would bump again. An accepted match moves the robot into that
+        node's frame at the matched pose (no edge is updated: this is not a loop closing).
+        """
+        poses = self._poses()
+        here = compose(poses[self._current], self._robot_in_node)
+        visited = [n for n, node in self.tree.nodes.items() if node.visited]
+        nearest = min(visited, key=lambda n: float(np.hypot(*(poses[n][:2] - here[:2]))))
+        result = self._match(nearest, cloud, relative(poses[nearest], here))
+        if result is not None:
+            self._current = nearest
+            self._robot_in_node = np.asarray(result.transform, dtype=float)
+            LOG.info('relocalized on node %d (ratio %.2f)', nearest, result.matching_ratio)
 
     def _visit_new(self, node: int, obs: Observation, cloud: NDArray[np.float64]) -> None:
         cfg = self.config
@@ -388,7 +405,9 @@ class Explorer:
                 d = field[cell_b[0], cell_b[1]]
                 if np.isfinite(d):
                     pose_b = self.tree.predicted[(node, b)].transform
-                    self.tree.add_predicted_edge(a, b, float(d) * resolution, relative(pose_a, pose_b))
+                    self.tree.add_predicted_edge(
+                        a, b, float(d) * resolution, relative(pose_a, pose_b)
+                    )
 
     def _merged_with_neighbours(self, node: int, prev: int | None) -> LocalGrid:
         """The node's grid merged with the maps of its parent and the previous node (Fig. 1)."""
@@ -460,6 +479,14 @@ class Explorer:
             return None
         if result.matching_ratio < lc.min_matching_ratio:
             return None
+        # A match far from the odometry estimate is more likely a look-alike place (or the
+        # direction histogram's 180 degree ambiguity) than drift: reject it.
+        off = relative(guess, result.transform)
+        if (np.hypot(off[0], off[1]) > lc.max_translation_correction
+                or abs(off[2]) > lc.max_rotation_correction):
+            LOG.info('match against node %d rejected: %.2f m, %.2f rad from the estimate',
+                     node, np.hypot(off[0], off[1]), off[2])
+            return None
         return result
 
     def _detect_accidental(self, node: int, prev: int | None) -> LoopClosure | None:
@@ -483,7 +510,9 @@ class Explorer:
         for i in order[: lc.max_candidates]:
             cand = ids[i]
             result = self._match(cand, cloud, relative(poses[cand], poses[node]))
-            if result is not None and (best is None or result.matching_ratio > best[1].matching_ratio):
+            if result is None:
+                continue
+            if best is None or result.matching_ratio > best[1].matching_ratio:
                 best = (cand, result)
         if best is None:
             return None
@@ -621,8 +650,7 @@ class Explorer:
         self._planned_length = plan.length_m
         odom_from_node = compose(obs.odom_pose, inverse(self._robot_in_node))
         goal_in_node = relative(self._poses()[self._current], self._poses()[choice.node])
-        goal_in_node[2] = math.atan2(plan.points[-1, 1] - plan.points[max(len(plan.points) - 5, 0), 1],
-                                     plan.points[-1, 0] - plan.points[max(len(plan.points) - 5, 0), 0])
+        goal_in_node[2] = _end_heading(plan.points)
         return Decision(
             complete=False,
             target_node=choice.node,
@@ -658,14 +686,17 @@ class Explorer:
         length = 0.0
         i = 0
         while i < len(route) - 1:
-            map_id = self._map_for_hop(route[i], route[i + 1])
+            maps = self._maps_for_hop(route[i], route[i + 1])
             j = i + 1
-            while j + 1 < len(route) and self._map_for_hop(route[j], route[j + 1]) == map_id:
+            while j + 1 < len(route) and self._maps_for_hop(route[j], route[j + 1])[0] == maps[0]:
                 j += 1
-            leg = self._plan_on_map(map_id, here, poses[route[j]][:2])
-            if leg is None and j > i + 1:
+            leg = self._plan_on_map(maps[0], here, poses[route[j]][:2])
+            if leg is None:
                 j = i + 1
-                leg = self._plan_on_map(map_id, here, poses[route[j]][:2])
+                for map_id in maps:
+                    leg = self._plan_on_map(map_id, here, poses[route[j]][:2])
+                    if leg is not None:
+                        break
             if leg is None:
                 return None
             pts, leg_len = leg
@@ -676,12 +707,14 @@ class Explorer:
         root_pts = np.vstack(pieces)
         return _Plan(transform_points(inverse(poses[self._current]), root_pts), length)
 
-    def _map_for_hop(self, a: int, b: int) -> int:
-        """The map to plan the hop ``a -> b`` on: ``a``'s, else ``b``'s, else the parent's."""
-        for n in (a, b, self.tree.nodes[a].parent, self.tree.nodes[b].parent):
-            if n is not None and self.tree.nodes[n].map_id is not None:
-                return self.tree.nodes[n].map_id
-        return self.tree.nodes[self._current].map_id
+    def _maps_for_hop(self, a: int, b: int) -> list[int]:
+        """The maps to try for the hop ``a -> b``: a's, the parents' (siblings), b's."""
+        nodes = self.tree.nodes
+        out = []
+        for n in (a, nodes[a].parent, nodes[b].parent, b, self._current):
+            if n is not None and nodes[n].map_id is not None and nodes[n].map_id not in out:
+                out.append(nodes[n].map_id)
+        return out
 
     def _plan_on_map(
         self, map_id: int, start_xy: NDArray[np.float64], goal_xy: NDArray[np.float64]
@@ -808,7 +841,7 @@ class _NearestFrontier:
     def _reachable_goal(
         centroid: NDArray[np.float64], grid: LocalGrid, field: NDArray[np.float64]
     ) -> NDArray[np.int64] | None:
-        """The reachable cell nearest to ``centroid`` (Nav2 plans to the nearest reachable cell)."""
+        """The reachable cell nearest to ``centroid`` (as Nav2 plans to the nearest one)."""
         reach = np.argwhere(np.isfinite(field))
         if not len(reach):
             return None
@@ -839,6 +872,12 @@ class _Cluster:
     centroid: NDArray[np.float64]  # (2,) [m]
 
 
+def _end_heading(points: NDArray[np.float64]) -> float:
+    """Heading [rad] over the last few waypoints of a ``(K, 2)`` path."""
+    tail = points[max(len(points) - 5, 0)]
+    return math.atan2(points[-1, 1] - tail[1], points[-1, 0] - tail[0])
+
+
 def _empty_decision(complete: bool, reason: str, t0: float) -> Decision:
     return Decision(
         complete=complete, target_node=None, reason=reason, path=np.zeros((0, 2)),
@@ -847,4 +886,3 @@ def _empty_decision(complete: bool, reason: str, t0: float) -> Decision:
     )
 
 
-__all__ = ['Decision', 'Explorer', 'LoopClosure', 'Observation', 'wrap_angle']

@@ -11,6 +11,8 @@ path of ``(K, 2)`` waypoints [m] and the robot's pose in the same frame, ``comma
 - otherwise pure pursuit: curvature ``kappa = 2 sin(alpha) / L_d`` with ``w = v kappa``, the
   speed capped by ``max_angular_speed / |kappa|`` and slowed near the goal so that the robot can
   stop there within its deceleration;
+- the default lookahead of 0.35 m keeps the corner cut of a 90 degree turn near 0.06 m (0.10 m
+  at 0.5 m), inside the planner's inflation margin (``robot.inflation_margin`` 0.08 m);
 - every command is ramped from the previous one within the acceleration limits;
 - within ``goal_tolerance`` of the last waypoint it brakes (ramped) and reports ``done`` once the
   command has reached zero.
@@ -43,7 +45,7 @@ class PathFollower:
         robot: RobotConfig,
         goal_tolerance: float = 0.15,
         *,
-        lookahead: float = 0.5,
+        lookahead: float = 0.35,
         rotate_threshold: float = math.radians(45.0),
         rotate_exit: float = math.radians(15.0),
     ) -> None:
@@ -123,11 +125,13 @@ class PathFollower:
 
     # ------------------------------------------------------------------------------------------
     def command(self, pose: ArrayLike, dt: float) -> tuple[float, float, bool]:
-        """Return ``(v [m/s], w [rad/s], done)`` for the robot at ``pose`` (3,) after ``dt`` [s]."""
+        """Return ``(v [m/s], w [rad/s], done)`` for the robot at ``pose`` (3,), ``dt`` [s] on."""
         p = np.asarray(pose, dtype=float).reshape(3)
         return self.command_xyt(float(p[0]), float(p[1]), float(p[2]), float(dt))
 
-    def command_xyt(self, x: float, y: float, theta: float, dt: float) -> tuple[float, float, bool]:
+    def command_xyt(
+        self, x: float, y: float, theta: float, dt: float
+    ) -> tuple[float, float, bool]:
         """Return ``command`` for a pose given as floats ``x [m], y [m], theta [rad]``."""
         if self._done or not self._xs:
             self._v = self._w = 0.0

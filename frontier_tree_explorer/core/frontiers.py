@@ -48,6 +48,7 @@ from frontier_tree_explorer.core.grid import FREE, UNKNOWN, LocalGrid
 from frontier_tree_explorer.core.planning import inflate_with_clearance, snap_to_traversable
 
 _EIGHT = np.ones((3, 3), dtype=bool)
+_FOUR = ndimage.generate_binary_structure(2, 1)
 
 
 @dataclasses.dataclass
@@ -199,18 +200,28 @@ def _pick(
     standoff: float,
 ) -> NDArray[np.int64] | None:
     """Return the allowed cell nearest ``ideal`` [m] that free cells link to the seeds."""
-    labels, _ = ndimage.label(free_window)
-    linked = np.unique(labels[seeds])
-    linked = linked[linked > 0]
-    ok = allowed & np.isin(labels, linked)
+    if not allowed.any():
+        return None
+    ok = allowed
+    if not free_window.all():  # free cells may be split: keep the parts that hold a seed
+        labels, nlab = ndimage.label(free_window, structure=_FOUR)
+        keep = np.zeros(nlab + 1, dtype=bool)
+        keep[labels[seeds]] = True
+        keep[0] = False
+        ok = allowed & keep[labels]
     rr, cc = np.nonzero(ok)
     if rr.size == 0:
         return None
-    cells = np.stack([rr + window[0].start, cc + window[1].start], axis=1)
-    score = np.linalg.norm(grid.cell_to_world(cells) - ideal, axis=1)
+    rr += window[0].start
+    cc += window[1].start
+    # cell centres [m] minus the ideal point, without building (N, 2) world points
+    dx = grid.origin[0] + (cc + 0.5) * grid.resolution - ideal[0]
+    dy = grid.origin[1] + (rr + 0.5) * grid.resolution - ideal[1]
+    score = np.hypot(dx, dy)
     if clearance is not None:
-        score -= 0.5 * np.minimum(clearance[cells[:, 0], cells[:, 1]], standoff)
-    return cells[int(np.argmin(score))]
+        score -= 0.5 * np.minimum(clearance[rr, cc], standoff)
+    best = int(np.argmin(score))
+    return np.array([rr[best], cc[best]], dtype=np.int64)
 
 
 def _representative(
@@ -231,8 +242,11 @@ def _representative(
         slice(max(r - radius_cells, 0), min(r + radius_cells + 1, rows)),
         slice(max(c - radius_cells, 0), min(c + radius_cells + 1, cols)),
     )
-    rr, cc = np.ogrid[win[0], win[1]]
-    disc = (rr - r) ** 2 + (cc - c) ** 2 <= radius_cells**2
+    k = radius_cells
+    offsets = np.arange(-k, k + 1) ** 2
+    disc = (offsets[:, None] + offsets[None, :] <= k * k)[
+        win[0].start - r + k : win[0].stop - r + k, win[1].start - c + k : win[1].stop - c + k
+    ]
     seeds = np.zeros(disc.shape, dtype=bool)
     seeds[r - win[0].start, c - win[1].start] = True
     pick = _pick(grid, win, component[win] & disc, states[win], seeds, ideal, clearance, standoff)
@@ -268,9 +282,9 @@ def segment_frontiers_with_stats(
 
     ``robot_xy`` (2,) [m] is in the grid's frame; ``traversable`` is the inflated mask and
     ``component`` its part connected to the robot (computed when None); ``clearance`` [m] pulls
-    representatives away from walls; ``states`` (the grid's states) checks that the
-    representative connects to the group through free space (``FREE`` only, computed from
-    ``grid`` when None). Groups come ordered by their middle's bearing, from -pi.
+    representatives away from walls; ``states`` (the grid's states, computed from ``grid`` when
+    None) checks that the representative connects to the group through free space (``FREE`` or
+    traversable cells). Groups come ordered by their middle's bearing, from -pi.
     """
     front = np.asarray(mask, dtype=bool)
     trav = np.asarray(traversable, dtype=bool)
@@ -291,7 +305,9 @@ def segment_frontiers_with_stats(
         comp = robot_component(trav, robot_cell, snap_radius_cells=snap_radius_cells)
     else:
         comp = np.asarray(component, dtype=bool) & trav
-    free = np.asarray(states) == FREE if states is not None else grid.states() == FREE
+    # Free for the window test: FREE on these states, or traversable (inflated from a map that
+    # may know more, such as the merged map).
+    free = (np.asarray(states) == FREE if states is not None else grid.states() == FREE) | trav
     clear = None if clearance is None else np.asarray(clearance, dtype=float)
 
     # 1. Polar histogram of bearings [rad] from the robot.

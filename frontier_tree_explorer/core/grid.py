@@ -383,6 +383,8 @@ def _traverse(
     exact (no cell clipped at a corner is missed) and needs fewer array elements (about 0.8 per
     cell crossed) than sampling at half a cell, all in numpy with ragged per-beam runs.
     """
+    if su.size == 0:
+        return np.empty(0, dtype=np.int64)
     du, dv = eu - su, ev - sv
     xmajor = np.abs(du) >= np.abs(dv)
     a_s, a_e = np.where(xmajor, su, sv), np.where(xmajor, eu, ev)
@@ -412,7 +414,7 @@ def _traverse(
     return np.concatenate(parts)
 
 
-_CHUNK = 8192  # array elements per run of beams in _traverse
+_CHUNK = 32768  # array elements per run of beams in _traverse
 
 
 def _traverse_run(

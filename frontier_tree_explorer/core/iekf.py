@@ -79,7 +79,7 @@ def loop_residual(
     out = np.zeros(3)
     for e in _oriented(x, reversed_flags):
         out = compose(out, e)
-    return compose(out, as_pose(z))
+    return compose(out, as_pose(z))  # eq. 4: h(tr) = tr_1 (+) ... (+) tr_n (+) z
 
 
 def loop_jacobian(

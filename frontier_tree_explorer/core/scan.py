@@ -77,6 +77,12 @@ class ScanData:
                 f'range_max={self.range_max!r}'
             )
             raise ScanError(msg)
+        if not (math.isfinite(self.range_min) and math.isfinite(self.range_max)):
+            msg = (
+                f'scan range_min and range_max must be finite, got {self.range_min!r}, '
+                f'{self.range_max!r}'
+            )
+            raise ScanError(msg)
         if self.ranges.size == 0:
             msg = 'scan has no ranges'
             raise ScanError(msg)

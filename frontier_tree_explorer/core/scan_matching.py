@@ -71,6 +71,7 @@ def direction_histogram(
     *,
     max_gap: float = 0.3,
     gap_factor: float = 5.0,
+    min_spacing: float = 0.05,
     sort: bool = True,
 ) -> FloatArray:
     """Return the ``(bins,)`` direction histogram of ``(N, 2)`` points [m], summing to 1.
@@ -82,10 +83,19 @@ def direction_histogram(
     180 bins). Triples with a neighbour farther than ``max_gap`` [m] or than ``gap_factor`` times
     the median neighbour spacing are skipped: there the three points are not on one surface.
     Returns all zeros when no triple is usable.
+
+    Before that, the ordered points are thinned so that consecutive points are at least
+    ``min_spacing`` [m] apart (0 keeps all): with range noise of ~1 cm, three points a centimetre
+    apart give a random direction, and where two scanners overlap their points interleave. The
+    thinning is greedy from the first point in bearing order, so a rotated cloud gives the
+    shifted histogram exactly only when no thinning happens (``min_spacing = 0``, or points
+    spaced more widely), and nearly so otherwise.
     """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     if sort:
         pts = sort_by_bearing(pts)
+    if min_spacing > 0 and len(pts) > 1:
+        pts = pts[_thin_indices(pts, min_spacing)]
     hist = np.zeros(bins)
     if len(pts) < 3:
         return hist
@@ -107,6 +117,23 @@ def direction_histogram(
     hist = np.bincount(k, minlength=bins).astype(float)
     total = hist.sum()
     return hist / total if total > 0 else hist
+
+
+def _thin_indices(points: FloatArray, spacing: float) -> list[int]:
+    """Return indices of a greedy thinning: each kept point ``spacing`` [m] from the last kept."""
+    # Sequential by nature (each decision depends on the last kept point); a plain loop over
+    # Python floats costs well under a millisecond for a few thousand points.
+    xs = points[:, 0].tolist()
+    ys = points[:, 1].tolist()
+    keep = [0]
+    lx, ly = xs[0], ys[0]
+    limit = spacing * spacing
+    for i in range(1, len(xs)):
+        dx, dy = xs[i] - lx, ys[i] - ly
+        if dx * dx + dy * dy >= limit:
+            keep.append(i)
+            lx, ly = xs[i], ys[i]
+    return keep
 
 
 def bhattacharyya_distance(h1: ArrayLike, h2: ArrayLike) -> float:

@@ -180,3 +180,41 @@ def tree_marker_array(
         mark.color = _colour(TARGET_COLOUR)
         out.markers.append(mark)
     return out
+
+
+def tree_record(tree: Any, positions: Mapping[int, ArrayLike] | None = None) -> dict[str, Any]:
+    """Return the tree as JSON-ready data: nodes (state, parent, children, map, pose) and edges.
+
+    ``positions`` (node id -> pose (3,) in the map frame) defaults to ``chained_positions``.
+    """
+    where = chained_positions(tree) if positions is None else positions
+    nodes = []
+    for nid, node in sorted(tree.nodes.items()):
+        pose = where.get(nid)
+        nodes.append({
+            'id': int(nid),
+            'parent': None if node.parent is None else int(node.parent),
+            'children': [int(c) for c in node.children],
+            'map_id': None if node.map_id is None else int(node.map_id),
+            'state': node_state(node),
+            'visited': bool(node.visited),
+            'explored': bool(node.explored),
+            'explored_reason': node.explored_reason,
+            'pose': None if pose is None else [float(v) for v in np.asarray(pose).reshape(-1)],
+        })
+
+    def edges(db: Mapping[tuple[int, int], Any], kind: str) -> list[dict[str, Any]]:
+        return [
+            {
+                'a': int(a), 'b': int(b), 'kind': kind, 'distance_m': float(e.distance_m),
+                'transform': [float(v) for v in e.transform],
+            }
+            for (a, b), e in db.items()
+        ]
+
+    return {
+        'root': tree.root,
+        'nodes': nodes,
+        'edges': edges(tree.predicted, 'predicted') + edges(tree.actual, 'actual'),
+        'maps': {int(m): [int(n) for n in lm.node_ids] for m, lm in tree.maps.items()},
+    }

@@ -28,24 +28,32 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def schema_names(sections: Iterable[str] | None = None) -> list[str]:
-    """Return the dotted names of the schema, optionally only those of some sections."""
+def schema_names(
+    sections: Iterable[str] | None = None, extra_names: Iterable[str] = ()
+) -> list[str]:
+    """Return the schema's dotted names: all, or those of ``sections`` and ``extra_names``."""
     names = list(flat_fields())
     if sections is None:
         return names
     wanted = set(sections)
-    return [n for n in names if n.split('.', 1)[0] in wanted]
+    extra = set(extra_names)
+    return [n for n in names if n.split('.', 1)[0] in wanted or n in extra]
 
 
-def declare_config(node: Node, sections: Iterable[str] | None = None) -> ExplorerConfig:
+def declare_config(
+    node: Node, sections: Iterable[str] | None = None, extra_names: Iterable[str] = ()
+) -> ExplorerConfig:
     """Declare one parameter per dotted name (core default) and return the validated config.
+
+    Only the names of ``sections`` (and ``extra_names``) are declared when ``sections`` is given;
+    the others keep the core's defaults in the returned config.
 
     Parameters are declared with ``dynamic_typing`` so that ``grid.resolution: 1`` (an integer in a
     YAML file) is accepted as 1.0; the core's ``from_flat`` coerces and checks every type and
     range. Raises ``ConfigError`` (after logging it) naming the first bad value.
     """
     defaults = ExplorerConfig().to_flat()
-    names = schema_names(sections)
+    names = schema_names(sections, extra_names)
     values: dict[str, Any] = {}
     for name in names:
         descriptor = ParameterDescriptor(dynamic_typing=True, description=f'core config {name}')

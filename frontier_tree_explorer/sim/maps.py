@@ -66,7 +66,7 @@ class GroundTruthMap:
         return cols * self.resolution, rows * self.resolution
 
     def clearance(self) -> NDArray[np.float64]:
-        """Return the ``(rows, cols)`` distance [m] from each cell centre to the nearest wall centre.
+        """Return the ``(rows, cols)`` distance [m] from each cell centre to the nearest wall's.
 
         Zero on walls; computed once (scipy's Euclidean distance transform) and cached.
         """
@@ -75,7 +75,7 @@ class GroundTruthMap:
         return self._clearance
 
     def world_to_cell(self, points: ArrayLike) -> NDArray[np.int64]:
-        """Return the ``(N, 2)`` ``[row, col]`` cells of ``(N, 2)`` world points [m] (may be outside)."""
+        """Return the ``(N, 2)`` ``[row, col]`` cells of ``(N, 2)`` world points [m], maybe off."""
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         col = np.floor((pts[:, 0] - self.origin[0]) / self.resolution)
         row = np.floor((pts[:, 1] - self.origin[1]) / self.resolution)
@@ -98,7 +98,7 @@ class GroundTruthMap:
 def from_image_state(
     image_state: ArrayLike, resolution: float, origin: ArrayLike = (0.0, 0.0, 0.0), name: str = ''
 ) -> GroundTruthMap:
-    """Build a map from ``(rows, cols)`` image states (row 0 = bottom); unknown and border = wall."""
+    """Build a map from ``(rows, cols)`` image states (row 0 = bottom); unknown, border: walls."""
     state = np.asarray(image_state, dtype=np.int8)
     if state.ndim != 2 or min(state.shape) < 3:
         msg = f'map {name or "<array>"}: need a 2D grid of at least 3 x 3 cells, got {state.shape}'
@@ -120,7 +120,8 @@ def resolve_map_path(path_or_name: str | Path) -> Path:
     path = Path(text)
     if path.suffix == '' and path.name == text and not path.exists():
         if text not in BUNDLED_MAPS:
-            msg = f'{text!r} is neither a map YAML file nor a bundled map ({", ".join(BUNDLED_MAPS)})'
+            names = ', '.join(BUNDLED_MAPS)
+            msg = f'{text!r} is neither a map YAML file nor a bundled map ({names})'
             raise MapFileError(msg)
         resource = importlib.resources.files('frontier_tree_explorer') / 'maps' / f'{text}.yaml'
         return Path(str(resource))
@@ -345,7 +346,7 @@ def write_pgm(path: Path, image_state: ArrayLike, comment: str = '') -> None:
 
 
 def robot_space(gt: GroundTruthMap, robot_radius: float) -> NDArray[np.bool_]:
-    """Return the ``(rows, cols)`` cells where the robot disc's centre may be (clearance > radius)."""
+    """Return the ``(rows, cols)`` cells where the robot's centre may be (clearance > radius)."""
     return gt.clearance() > robot_radius
 
 

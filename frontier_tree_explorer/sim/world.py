@@ -96,7 +96,7 @@ class Simulator:
 
     @property
     def odom_pose(self) -> NDArray[np.float64]:
-        """The robot's pose in the odometry frame ``(3,)`` (noisy unless ``sim.odometry_noise``)."""
+        """The robot's pose in the odometry frame ``(3,)`` (noisy if ``sim.odometry_noise``)."""
         return np.array([self._odx, self._ody, self._odth])
 
     @property
@@ -297,7 +297,9 @@ class Simulator:
             sensor = compose(self.true_pose, self.mount(name))
             origins.append(np.broadcast_to(sensor[:2], (n, 2)))
             dirs.append(sensor[2] + local)
-        ranges = self.cast_rays(np.concatenate(origins), np.concatenate(dirs), sim.scanner_max_range)
+        ranges = self.cast_rays(
+            np.concatenate(origins), np.concatenate(dirs), sim.scanner_max_range
+        )
         if sim.range_noise_std > 0.0:
             finite = np.isfinite(ranges) & (ranges > 0.0)
             noisy = ranges[finite] + self._rng_scan.normal(0.0, sim.range_noise_std, finite.sum())
@@ -353,8 +355,12 @@ class Simulator:
             t = t + np.maximum(self._clear_flat[flat] - safe, fine)
         if hit_i:
             out[np.concatenate(hit_i)] = self._refine(
-                o, dx=np.cos(ang), dy=np.sin(ang), beams=np.concatenate(hit_i),
-                lo=np.concatenate(hit_lo), hi=np.concatenate(hit_hi),
+                o,
+                dx=np.cos(ang),
+                dy=np.sin(ang),
+                beams=np.concatenate(hit_i),
+                lo=np.concatenate(hit_lo),
+                hi=np.concatenate(hit_hi),
             )
         out[out > max_range] = np.inf
         return out

@@ -56,7 +56,7 @@ class Canvas:
         self._fill(x0, y0, x1, y1, IMAGE_OCCUPIED)
 
     def building(self, x0: float, y0: float, x1: float, y1: float) -> None:
-        """Draw an outer wall of thickness ``OUTER`` around a free inside ``[x0, x1] x [y0, y1]``."""
+        """Draw an outer wall ``OUTER`` thick around a free inside ``[x0, x1] x [y0, y1]`` [m]."""
         self.wall(x0 - OUTER, y0 - OUTER, x1 + OUTER, y1 + OUTER)
         self.free(x0, y0, x1, y1)
 
@@ -194,8 +194,10 @@ def main(argv: list[str] | None = None) -> int:
 
         with tempfile.TemporaryDirectory() as tmp:
             stale = [
-                p.name for p in write_maps(Path(tmp))
-                if not (target / p.name).is_file() or (target / p.name).read_bytes() != p.read_bytes()
+                p.name
+                for p in write_maps(Path(tmp))
+                if not (target / p.name).is_file()
+                or (target / p.name).read_bytes() != p.read_bytes()
             ]
         if stale:
             sys.stderr.write(f'out of date in {target}: {", ".join(stale)}\n')

@@ -1,0 +1,283 @@
+"""Tests of core.scan_matching: direction histogram, eqs. 1 to 3, match_scans."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from frontier_tree_explorer.core.errors import ScanMatchError
+from frontier_tree_explorer.core.geometry import relative, transform_points, wrap_angle
+from frontier_tree_explorer.core.scan_matching import (
+    MAX_BHATTACHARYYA,
+    bhattacharyya_distance,
+    direction_histogram,
+    match_scans,
+    matching_ratio,
+    search_histograms,
+    similarity,
+)
+
+SHARED = Path(__file__).resolve().parents[2] / '..' / 'shared'
+LASER = SHARED / 'data' / 'laser'
+
+
+# ------------------------------------------------------------------------------------------
+# A small ray-cast world: an L-shaped room with a pillar and two inner walls.
+
+
+def room_segments() -> np.ndarray:
+    poly = np.array([[0, 0], [10, 0], [10, 4], [6, 4], [6, 8], [0, 8]], dtype=float)
+    segs = [np.r_[poly[i], poly[(i + 1) % len(poly)]] for i in range(len(poly))]
+    segs += [[2, 5, 2.6, 5], [2.6, 5, 2.6, 5.6], [2.6, 5.6, 2, 5.6], [2, 5.6, 2, 5]]
+    segs += [[3.5, 0, 3.5, 2.5], [8, 1.5, 9, 2.8]]
+    return np.array(segs, dtype=float)
+
+
+def far_room_segments() -> np.ndarray:
+    """A different place: a long corridor with niches and a round-ish room."""
+    segs = [[0, 0, 20, 0], [0, 2, 20, 2], [0, 0, 0, 2], [20, 0, 20, 2]]
+    for x in (3.0, 7.5, 13.0):
+        segs += [[x, 2, x, 3], [x, 3, x + 1.2, 3], [x + 1.2, 3, x + 1.2, 2]]
+    ang = np.linspace(0, 2 * np.pi, 13)
+    ring = np.c_[10 + 1.0 * np.cos(ang), -3 + 1.0 * np.sin(ang)]
+    segs += [[*ring[i], *ring[i + 1]] for i in range(12)]
+    return np.array(segs, dtype=float)
+
+
+def raycast(segs, pose, beams=720, max_range=8.0, noise=0.0, rng=None) -> np.ndarray:
+    """Return the (N, 2) points [m] of a 360 deg scan from ``pose`` in the sensor frame."""
+    ang = np.linspace(-np.pi, np.pi, beams, endpoint=False)
+    d = np.stack([np.cos(ang + pose[2]), np.sin(ang + pose[2])], axis=1)
+    p1, e = segs[:, :2], segs[:, 2:] - segs[:, :2]
+    den = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]
+    w = p1[None] - np.asarray(pose[:2])
+    with np.errstate(all='ignore'):
+        r = (w[..., 0] * e[None, :, 1] - w[..., 1] * e[None, :, 0]) / den
+        u = (w[..., 0] * d[:, None, 1] - w[..., 1] * d[:, None, 0]) / den
+    ok = (np.abs(den) > 1e-12) & (r > 1e-6) & (u >= 0) & (u <= 1)
+    r = np.where(ok, r, np.inf).min(axis=1)
+    if noise:
+        r = r + rng.normal(0.0, noise, r.shape)
+    keep = r < max_range
+    return np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)[keep]
+
+
+def rotate(points: np.ndarray, theta: float) -> np.ndarray:
+    return transform_points([0.0, 0.0, theta], points)
+
+
+# ------------------------------------------------------------------------------------------
+# Direction histogram and eqs. 1 and 2
+
+
+def test_histogram_of_a_square_hand_computed():
+    # Points on the four sides of an axis-aligned square, 0.1 m apart: walls along x (0 deg)
+    # and along y (90 deg); corner triples fall between. Mass sits in bins 0 and 90.
+    side = np.arange(0.0, 2.0, 0.1)
+    pts = np.vstack([
+        np.c_[side - 1, np.full_like(side, -1)], np.c_[np.full_like(side, 1), side - 1],
+        np.c_[1 - side, np.full_like(side, 1)], np.c_[np.full_like(side, -1), 1 - side],
+    ])
+    h = direction_histogram(pts, min_spacing=0.0)
+    assert h.shape == (180,)
+    assert h.sum() == pytest.approx(1.0)
+    # 80 points: 76 triples on a side (0 or 90 deg), 4 corner triples on a diagonal.
+    assert h[0] + h[179] + h[89] + h[90] == pytest.approx(76 / 80)
+    assert h[44] + h[45] + h[134] + h[135] == pytest.approx(4 / 80)
+
+
+def test_histogram_of_a_line_at_30_degrees():
+    t = np.linspace(1.0, 3.0, 30)
+    pts = np.c_[t * math.cos(math.radians(30.5)), t * math.sin(math.radians(30.5))]
+    h = direction_histogram(pts, sort=False, min_spacing=0.0)
+    # 28 interior triples all at 30.5 deg; the two wrap-around triples are skipped (gap).
+    assert h[30] == pytest.approx(1.0)
+
+
+def test_histogram_skips_gaps_and_empty_input():
+    assert direction_histogram(np.zeros((0, 2))).sum() == 0.0
+    far = np.array([[0.0, 1.0], [5.0, 1.0], [10.0, 1.0], [15.0, 1.0]])
+    assert direction_histogram(far).sum() == 0.0  # every neighbour beyond max_gap
+
+
+_CLOUD = raycast(room_segments(), [3.0, 2.0, 0.4])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(min_value=-179, max_value=180))
+def test_rotated_cloud_gives_shifted_histogram(deg):
+    h = direction_histogram(_CLOUD, min_spacing=0.0)
+    hr = direction_histogram(rotate(_CLOUD, math.radians(deg)), min_spacing=0.0)
+    expected = np.roll(h, deg)
+    # Up to the floating-point rounding of an angle sitting on a bin edge: at most two points.
+    assert np.abs(hr - expected).sum() <= 4.0 / len(_CLOUD)
+    _, shift, dist = similarity(hr, h)
+    assert shift % 180 == deg % 180
+    assert dist < 0.01
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(min_value=-179, max_value=180))
+def test_thinned_histogram_still_recovers_rotation(deg):
+    h = direction_histogram(_CLOUD)
+    hr = direction_histogram(rotate(_CLOUD, math.radians(deg)))
+    _, shift, dist = similarity(hr, h)
+    assert min((shift - deg) % 180, (deg - shift) % 180) <= 1
+    assert dist < 0.05
+
+
+def test_bhattacharyya_hand_computed():
+    h = np.zeros(180)
+    h[[0, 1]] = 0.5
+    assert bhattacharyya_distance(h, h) == pytest.approx(0.0, abs=1e-12)
+    g = np.zeros(180)
+    g[[1, 2]] = 0.5
+    assert bhattacharyya_distance(h, g) == pytest.approx(-math.log(0.5))  # eq. 1
+    disjoint = np.zeros(180)
+    disjoint[100] = 1.0
+    assert bhattacharyya_distance(h, disjoint) == MAX_BHATTACHARYYA
+    assert math.isfinite(MAX_BHATTACHARYYA)
+
+
+def test_similarity_hand_computed():
+    h = np.zeros(180)
+    h[[10, 11]] = 0.5
+    g = np.zeros(180)
+    g[[40, 41]] = 0.5  # h is g shifted by -30 = 150 deg
+    sim, shift, dist = similarity(h, g)
+    assert shift == 150
+    assert dist == pytest.approx(0.0, abs=1e-9)
+    assert sim == math.inf or sim > 1e6
+    sim, shift, dist = similarity(h, np.roll(h, 0))
+    assert shift == 180  # no shift is reported as 180 (dtheta = 1..180)
+    other = np.zeros(180)
+    other[[12, 13]] = [0.7, 0.3]  # best at shift -2: sqrt(0.35) + sqrt(0.15)
+    sim, shift, dist = similarity(h, other)
+    assert shift == 178
+    assert dist == pytest.approx(-math.log(math.sqrt(0.35) + math.sqrt(0.15)))
+    assert sim == pytest.approx(1.0 / dist)  # eq. 2
+
+
+def test_search_histograms_matches_brute_force():
+    rng = np.random.default_rng(3)
+    stored = rng.random((25, 180)) ** 4
+    stored /= stored.sum(axis=1, keepdims=True)
+    h = np.roll(stored[7], 33)
+    dist, shifts = search_histograms(h, stored)
+    assert dist.shape == (25,) and shifts.shape == (25,)
+    for m in range(25):
+        brute = [bhattacharyya_distance(h, np.roll(stored[m], s)) for s in range(1, 181)]
+        assert dist[m] == pytest.approx(min(brute), abs=1e-9)
+        assert shifts[m] == 1 + int(np.argmin(brute))
+    assert shifts[7] == 33 and dist[7] == pytest.approx(0.0, abs=1e-9)
+    empty_d, empty_s = search_histograms(h, np.zeros((0, 180)))
+    assert empty_d.shape == (0,) and empty_s.shape == (0,)
+
+
+# ------------------------------------------------------------------------------------------
+# Eq. 3
+
+
+def test_matching_ratio_hand_computed():
+    ref = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    cur = np.array([[0.05, 0.0], [1.0, 0.2], [2.0, 0.09], [10.0, 0.0], [11.0, 0.0]])
+    # Two current points within 0.1 m; min(N_i, N_j) = 4.
+    assert matching_ratio(ref, cur, 0.1) == pytest.approx(0.5)
+    assert matching_ratio(ref, cur, 0.25) == pytest.approx(0.75)
+    assert matching_ratio(ref, np.zeros((0, 2)), 0.1) == 0.0
+    assert matching_ratio(ref[:1], cur[:3], 0.3) == 1.0  # clipped at 1
+
+
+# ------------------------------------------------------------------------------------------
+# match_scans
+
+
+def _angle_error(a: float, b: float) -> float:
+    return abs(float(wrap_angle(a - b)))
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-math.pi, math.pi),
+    st.floats(-math.pi, math.pi), st.integers(0, 2**16),
+)
+def test_match_recovers_known_transform(dx, dy, heading0, heading1, seed):
+    rng = np.random.default_rng(seed)
+    segs = room_segments()
+    p0 = np.array([3.0 + rng.uniform(-1, 1), 2.0 + rng.uniform(-0.5, 0.5), heading0])
+    p1 = np.array([p0[0] + dx, p0[1] + dy, heading1])
+    ref = raycast(segs, p0, noise=0.005, rng=rng)
+    cur = raycast(segs, p1, noise=0.005, rng=rng)
+    truth = relative(p0, p1)
+    res = match_scans(ref, cur)
+    assert np.hypot(*(res.transform[:2] - truth[:2])) < 0.02
+    assert _angle_error(res.transform[2], truth[2]) < math.radians(0.5)
+    # High ratio: as high as at the true transform (occlusions keep both below 1 up close).
+    at_truth = matching_ratio(ref, transform_points(truth, cur), 0.1)
+    assert res.matching_ratio > min(0.85, at_truth - 0.02)
+    assert res.matching_ratio > 0.6
+    assert res.candidates_tried >= 2
+
+
+def test_match_with_initial_guess_and_without_search():
+    rng = np.random.default_rng(5)
+    segs = room_segments()
+    p0, p1 = np.array([2.5, 1.5, 0.3]), np.array([2.9, 1.2, 2.0])
+    ref = raycast(segs, p0, noise=0.005, rng=rng)
+    cur = raycast(segs, p1, noise=0.005, rng=rng)
+    truth = relative(p0, p1)
+    guess = truth + np.array([0.2, -0.15, 0.1])
+    res = match_scans(ref, cur, guess, translation_search=False)
+    assert np.hypot(*(res.transform[:2] - truth[:2])) < 0.02
+    assert _angle_error(res.transform[2], truth[2]) < math.radians(0.5)
+    assert res.candidates_tried == 5  # the guess and 2 peaks x (theta, theta + pi)
+
+
+def test_unrelated_places_give_low_ratio():
+    rng = np.random.default_rng(11)
+    ref = raycast(room_segments(), [3.0, 2.0, 0.0], noise=0.005, rng=rng)
+    cur = raycast(far_room_segments(), [10.0, 1.0, 0.7], noise=0.005, rng=rng)
+    res = match_scans(ref, cur)
+    assert res.matching_ratio < 0.5
+    same = match_scans(ref, raycast(room_segments(), [3.1, 2.1, 1.0], noise=0.005, rng=rng))
+    assert same.matching_ratio > 0.9
+
+
+def test_too_few_points_raise():
+    pts = raycast(room_segments(), [3.0, 2.0, 0.0])
+    with pytest.raises(ScanMatchError, match='at least 10'):
+        match_scans(pts, pts[:9])
+    with pytest.raises(ScanMatchError):
+        match_scans(np.full((20, 2), np.nan), pts)
+
+
+# ------------------------------------------------------------------------------------------
+# Real logs (skipped when ../shared is absent)
+
+
+@pytest.mark.parametrize(
+    ('path', 'gap'),
+    [('fr079/freiburg-079-corrected.log.gz', 5), ('aces/aces-corrected.log.gz', 1)],
+)
+def test_real_consecutive_pairs_agree_with_poses(path, gap):
+    log_path = LASER / path
+    if not log_path.exists():
+        pytest.skip(f'{log_path} not available')
+    from frontier_tree_explorer.tools.carmen import read_carmen
+
+    lasers = read_carmen(log_path).lasers
+    errs = []
+    for i in np.linspace(0, len(lasers) - gap - 1, 25).astype(int):
+        a, b = lasers[i], lasers[i + gap]
+        truth = relative(a.laser_pose, b.laser_pose)
+        res = match_scans(a.points(), b.points(), truth)
+        errs.append([np.hypot(*(res.transform[:2] - truth[:2])),
+                     _angle_error(res.transform[2], truth[2])])
+    errs = np.array(errs)
+    assert np.median(errs[:, 0]) < 0.05
+    assert np.median(errs[:, 1]) < math.radians(1.0)

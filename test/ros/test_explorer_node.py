@@ -1,0 +1,226 @@
+"""The explorer node headless: parameter refusal, watchdog, Twist/TwistStamped, collision guard.
+
+A stand-in explorer (same facade) returns a straight 5 m path, so the node's own behaviour is
+tested: it drives, and zero velocity follows when a scan goes stale.
+"""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import LaserScan
+
+from frontier_tree_explorer.core.errors import ConfigError
+from frontier_tree_explorer.core.explorer import Decision
+from frontier_tree_explorer.core.grid import LocalGrid
+from frontier_tree_explorer.core.scan import ScanData
+from frontier_tree_explorer.core.tree import FrontierTree
+from frontier_tree_explorer.ros import conversions as cv
+from frontier_tree_explorer.ros.explorer_node import ExplorerNode
+
+MAX_SPIN_S = 15.0  # bound on waiting for an event (not a timing assertion)
+
+
+class StandInExplorer:
+    """The Explorer facade with a fixed answer: go 5 m straight ahead."""
+
+    def __init__(self, config):
+        self.config = config
+        self.tree = FrontierTree()
+        self.tree.add_root()
+        self.tree.add_child(0, [5.0, 0.0, 0.0], 5.0)
+        self.steps = 0
+        self.unreachable = 0
+        self.observations = []
+
+    def step(self, obs):
+        self.steps += 1
+        self.observations.append(obs)
+        return Decision(
+            complete=False, target_node=1, reason='stand-in', path=np.array([[0, 0], [5, 0.0]]),
+            goal_pose=np.array([5.0, 0.0, 0.0]), path_length_m=5.0, current_node=0,
+            new_nodes=[1], loop_closure=None, decision_time_ms=0.1,
+        )
+
+    def report_unreachable(self):
+        self.unreachable += 1
+
+    def global_map(self):
+        return LocalGrid(np.zeros((4, 4), dtype=np.float32), 0.5, np.array([-1.0, -1.0]))
+
+    def map_to_odom(self):
+        return np.zeros(3)
+
+    def node_poses(self):
+        return {0: np.zeros(3), 1: np.array([5.0, 0.0, 0.0])}
+
+    def stats(self):
+        return {'nodes': 2, 'active_nodes': 1, 'steps': self.steps}
+
+
+def _scan_msg(stamp, ranges):
+    scan = ScanData(-2.0, 4.0 / 99, 0.02, 5.6, np.asarray(ranges, dtype=float), stamp)
+    return cv.laser_scan_message(scan, 'laser')
+
+
+class Robot:
+    """A stand-still robot: odometry at the origin, scans of open space (or a wall ahead)."""
+
+    def __init__(self, ctx, cmd_type):
+        self.node = Node('robot_stand_in', context=ctx)
+        self.odom = self.node.create_publisher(Odometry, 'odom', 10)
+        self.front = self.node.create_publisher(LaserScan, 'scan_front', 10)
+        self.rear = self.node.create_publisher(LaserScan, 'scan_rear', 10)
+        self.cmds = []
+        self.node.create_subscription(cmd_type, 'cmd_vel', self.cmds.append, 50)
+        self.publish_front = True
+        self.publish_rear = True
+        self.front_ranges = np.full(100, math.inf)
+        self.node.create_timer(0.02, self.tick)
+
+    def tick(self):
+        t = self.node.get_clock().now().nanoseconds * 1e-9
+        self.odom.publish(cv.odometry_message(
+            [0.0, 0.0, 0.0], 0.0, 0.0, frame_id='odom', child_frame_id='base_link', stamp=t
+        ))
+        if self.publish_front:
+            self.front.publish(_scan_msg(t, self.front_ranges))
+        if self.publish_rear:
+            self.rear.publish(_scan_msg(t, np.full(100, math.inf)))
+
+
+def _spin_until(ex, done, max_s=MAX_SPIN_S):
+    end = time.monotonic() + max_s
+    while not done() and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.02)
+    return done()
+
+
+def _linear(msg):
+    return (msg.twist if isinstance(msg, TwistStamped) else msg).linear.x
+
+
+@pytest.fixture
+def setup(ctx, request):
+    cmd_type_name = getattr(request, 'param', 'twist')
+    cmd_type = TwistStamped if cmd_type_name == 'twist_stamped' else Twist
+    node = ExplorerNode(
+        context=ctx,
+        explorer_factory=StandInExplorer,
+        parameter_overrides=[Parameter('node.cmd_vel_type', value=cmd_type_name)],
+    )
+    robot = Robot(ctx, cmd_type)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(robot.node)
+    yield node, robot, ex, cmd_type
+    ex.shutdown()
+    robot.node.destroy_node()
+    node.destroy_node()
+
+
+def test_invalid_parameter_refused_at_start_naming_it(ctx):
+    with pytest.raises(ConfigError, match=r'node\.cmd_vel_type'):
+        ExplorerNode(
+            context=ctx, explorer_factory=StandInExplorer,
+            parameter_overrides=[Parameter('node.cmd_vel_type', value='twist_stampd')],
+        )
+    with pytest.raises(ConfigError, match=r'robot\.max_linear_speed'):
+        ExplorerNode(
+            context=ctx, explorer_factory=StandInExplorer,
+            parameter_overrides=[Parameter('robot.max_linear_speed', value=0.0)],
+        )
+
+
+@pytest.mark.parametrize('setup', ['twist', 'twist_stamped'], indirect=True)
+def test_drives_with_the_configured_command_type(setup):
+    node, robot, ex, cmd_type = setup
+    assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
+    assert node.state == 'moving'
+    assert all(isinstance(m, cmd_type) for m in robot.cmds)
+    assert len(node.explorer.observations) == 1
+    obs = node.explorer.observations[0]
+    assert obs.cloud.shape == (0, 2)  # open space: no hits,
+    assert obs.free_endpoints.shape[0] == 200  # only max-range ends from both scanners
+    if cmd_type is TwistStamped:
+        assert robot.cmds[-1].header.frame_id == 'base_link'
+
+
+def test_watchdog_stale_scans_give_zero_velocity(setup):
+    node, robot, ex, _ = setup
+    assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
+    robot.publish_front = robot.publish_rear = False  # both scanners fall silent
+    robot.cmds.clear()
+    assert _spin_until(ex, lambda: len(robot.cmds) >= 3 and _linear(robot.cmds[-1]) == 0.0)
+    # once stale, every command is zero while the scans stay silent
+    n = len(robot.cmds)
+    assert _spin_until(ex, lambda: len(robot.cmds) >= n + 5)
+    assert all(_linear(m) == 0.0 for m in robot.cmds[n:])
+    assert node.state == 'moving'  # it resumes when the scans come back
+    robot.publish_front = robot.publish_rear = True
+    robot.cmds.clear()
+    assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
+
+
+def test_one_silent_scanner_goes_on_with_the_other(setup):
+    node, robot, ex, _ = setup
+    robot.publish_rear = False
+    assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
+    assert node.explorer.observations[0].free_endpoints.shape[0] == 100  # front scan only
+
+
+def test_pause_stops_the_robot(setup):
+    node, robot, ex, _ = setup
+    assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
+    response = node._srv_stop(None, type('R', (), {})())
+    assert response.success
+    robot.cmds.clear()
+    assert _spin_until(ex, lambda: len(robot.cmds) >= 3)
+    assert all(_linear(m) == 0.0 for m in robot.cmds) and node.state == 'paused'
+    node._srv_start(None, type('R', (), {})())
+    robot.cmds.clear()
+    assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
+
+
+def test_collision_guard_stops_for_a_wall_ahead_and_reports_unreachable(setup):
+    node, robot, ex, _ = setup
+    assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
+    # the front scanner (at x = 0.13 m) sees a wall 0.3 m ahead: 0.43 m from the robot's centre
+    angles = -2.0 + 4.0 / 99 * np.arange(100)
+    with np.errstate(divide='ignore'):
+        robot.front_ranges = np.where(np.abs(angles) < 0.5, 0.3 / np.cos(angles), math.inf)
+    assert _spin_until(ex, lambda: node.state == 'blocked')
+    robot.cmds.clear()
+    assert _spin_until(ex, lambda: len(robot.cmds) >= 3)
+    assert all(_linear(m) == 0.0 for m in robot.cmds)
+    assert _spin_until(ex, lambda: node.explorer.unreachable == 1)
+
+
+def test_obstacle_ahead_geometry(setup):
+    node, _, _, _ = setup
+    r = node.config.robot.radius * 0.75  # the guard's disc (0.2 m)
+
+    def scan_with_point(x, y):
+        # one beam of the front scanner (mount x = 0.13) hitting (x, y) in the robot frame
+        dx, dy = x - 0.13, y
+        return ScanData(math.atan2(dy, dx), 0.01, 0.02, 8.0, np.array([math.hypot(dx, dy)]), 0.0)
+
+    for (x, y), straight in [((0.5, 0.0), True), ((0.6, 0.15), True), ((0.5, 0.5), False),
+                             ((0.9, 0.0), False), ((-0.3, 0.0), False)]:
+        node._scans['front'] = scan_with_point(x, y)
+        assert node.obstacle_ahead(0.3, 0.0, ['front']) is straight, (x, y)
+    # turning left on a 0.5 m radius: a point on that circle ahead-left is hit, straight ahead
+    # at 0.62 m is not (the arc ends at (0.5 sin 0.7, 0.5 (1 - cos 0.7)) = (0.32, 0.12))
+    node._scans['front'] = scan_with_point(0.33, 0.14)
+    assert node.obstacle_ahead(0.3, 0.6, ['front'])
+    node._scans['front'] = scan_with_point(0.62 + r, 0.0)
+    assert not node.obstacle_ahead(0.3, 0.6, ['front'])
+    # the arc stops at the path's end: a wall just beyond the goal is not in the way
+    node._scans['front'] = scan_with_point(0.5, 0.0)
+    assert not node.obstacle_ahead(0.3, 0.0, ['front'], remaining=0.1)
