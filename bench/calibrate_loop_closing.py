@@ -147,7 +147,8 @@ def sim_places(count: int, rng: np.random.Generator):
     poses = []
     for _ in range(count):
         x0, y0, x1, y1 = free[rng.integers(len(free))]
-        poses.append(np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(-3.14, 3.14)]))
+        heading = rng.uniform(-math.pi, math.pi)
+        poses.append(np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), heading]))
     return segs, poses
 
 
@@ -199,8 +200,9 @@ def pick_pairs(poses, stamps, rng, count, revisit: bool, any_heading: bool):
 def table(name, rev_rows, unrel_rows):
     print(f'\n== {name}: {len(rev_rows)} revisits, {len(unrel_rows)} unrelated pairs')
     correct = np.array([c for _, c, _ in rev_rows])
-    print(f'   transform right (<{GOOD_TRANSLATION} m, <2 deg) on {correct.mean():.2f} of revisits;'
-          f' median match time {1e3 * np.median([t for *_, t in rev_rows + unrel_rows]):.1f} ms')
+    ms = 1e3 * np.median([t for *_, t in rev_rows + unrel_rows])
+    print(f'   transform right (<{GOOD_TRANSLATION} m, <2 deg) on {correct.mean():.2f} of'
+          f' revisits; median match time {ms:.1f} ms')
     rev = np.array([r for r, _, _ in rev_rows])
     unr = np.array([r for r, _, _ in unrel_rows])
     for k, d in enumerate(DISTANCES):

@@ -25,7 +25,7 @@ explorer:
     grid.log_odds_min: -4.0
     grid.log_odds_max: 4.0
     grid.occupied_probability: 0.65
-    grid.free_probability: 0.35
+    grid.free_probability: 0.42
     # frontier nodes (polar histogram)
     frontier.bin_width_deg: 5.0       # [deg]
     frontier.min_group_cells: 8
@@ -37,6 +37,8 @@ explorer:
     loop_closing.voxel_pyramid: [0.5, 0.25, 0.1, 0.05]   # [m], coarse to fine
     loop_closing.max_candidates: 5
     loop_closing.max_candidate_distance: 4.0    # [m]
+    loop_closing.max_translation_correction: 1.5   # reject a match this far from the estimate [m]
+    loop_closing.max_rotation_correction: 0.5      # ... this far off in heading [rad]
     # explored-known test (eq. 5)
     known.entropy_window: 7           # [cells], odd
     known.entropy_limit: 5.0          # [nats]

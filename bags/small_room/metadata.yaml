@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 32600000000
+    nanoseconds: 55049999872
   files:
   - duration:
-      nanoseconds: 32600000000
-    message_count: 2612
+      nanoseconds: 55049999872
+    message_count: 2205
     path: small_room.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000000000000000
-  message_count: 2612
+  message_count: 2205
   relative_file_paths:
   - small_room.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000000000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 327
+  - message_count: 276
     topic_metadata:
       name: /scan_front
       offered_qos_profiles: []
@@ -27,7 +27,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/LaserScan
       type_description_hash: 
         RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828
-  - message_count: 326
+  - message_count: 276
     topic_metadata:
       name: /scan_rear
       offered_qos_profiles: []
@@ -35,7 +35,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/LaserScan
       type_description_hash: 
         RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828
-  - message_count: 653
+  - message_count: 551
     topic_metadata:
       name: /odom
       offered_qos_profiles: []
@@ -43,7 +43,7 @@ rosbag2_bagfile_information:
       type: nav_msgs/msg/Odometry
       type_description_hash: 
         RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
-  - message_count: 653
+  - message_count: 551
     topic_metadata:
       name: /ground_truth
       offered_qos_profiles: []
@@ -51,7 +51,7 @@ rosbag2_bagfile_information:
       type: nav_msgs/msg/Odometry
       type_description_hash: 
         RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
-  - message_count: 653
+  - message_count: 551
     topic_metadata:
       name: /cmd_vel
       offered_qos_profiles: []

@@ -81,6 +81,9 @@ class LoopClosingConfig:
     max_candidate_distance: float = 4.0  # skip candidates farther by the tree [m]
     max_translation_correction: float = 1.5  # reject a match this far from the estimate [m]
     max_rotation_correction: float = 0.5  # reject a match this far off in heading [rad]
+    min_tracking_ratio: float = 0.6  # localization while moving accepts Cor above this (eq. 3)
+    max_tracking_translation: float = 0.5  # ... and no farther than this from odometry [m]
+    max_tracking_rotation: float = 0.2  # ... and no more off in heading than this [rad]
 
 
 @dataclasses.dataclass
@@ -287,6 +290,7 @@ def validate(cfg: ExplorerConfig) -> None:
         'frontier.bin_width_deg', 'frontier.standoff', 'loop_closing.max_bhattacharyya',
         'loop_closing.correspondence_distance', 'loop_closing.max_candidate_distance',
         'loop_closing.max_translation_correction', 'loop_closing.max_rotation_correction',
+        'loop_closing.max_tracking_translation', 'loop_closing.max_tracking_rotation',
         'known.entropy_limit', 'explore.potential_scale', 'sim.scanner_fov_deg',
         'sim.scanner_max_range', 'sim.dt', 'sim.scan_rate', 'node.sensor_timeout',
         'node.collision_distance', 'node.goal_tolerance', 'node.status_period',
@@ -319,6 +323,10 @@ def validate(cfg: ExplorerConfig) -> None:
     _require(
         len(lc.voxel_pyramid) >= 1 and all(v > 0 for v in lc.voxel_pyramid),
         'loop_closing.voxel_pyramid', lc.voxel_pyramid, 'a non-empty list of sizes > 0 [m]',
+    )
+    _require(
+        0 < lc.min_tracking_ratio <= 1,
+        'loop_closing.min_tracking_ratio', lc.min_tracking_ratio, 'in (0, 1]',
     )
     _require(lc.max_candidates >= 1, 'loop_closing.max_candidates', lc.max_candidates, '>= 1')
     k = cfg.known

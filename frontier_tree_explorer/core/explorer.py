@@ -60,8 +60,10 @@ DUPLICATE_NODE_DISTANCE = 1.0
 # A* first searches a window around start and goal of this margin; the whole grid only if that
 # fails (paths between nearby nodes rarely leave such a window) [m].
 PLAN_WINDOW_MARGIN = 3.0
-# A revisit target (induced loop closing) is reached within this distance of the parent [m].
+# Replay: the robot counts as arrived at a stored node within this distance of it [m].
 PASSIVE_ARRIVAL_DISTANCE = 1.0
+# Paths keep this much more clearance than the inflation where there is room (clearance_cost) [m].
+PATH_COMFORT_CLEARANCE = 0.25
 
 
 @dataclasses.dataclass
@@ -130,9 +132,10 @@ class Explorer:
         self._odom_at_step: NDArray[np.float64] | None = None
         self._target: TargetChoice | None = None
         self._planned_length = 0.0
+        self._plan_points: NDArray[np.float64] | None = None  # (K, 2), current node frame
         self._blocked = False
         self._pose_cache: dict[int, NDArray[np.float64]] | None = None
-        self._traversable_cache: dict[int, NDArray[np.bool_]] = {}
+        self._traversable_cache: dict[int, tuple[NDArray[np.bool_], NDArray[np.float64]]] = {}
         self._strategy = (
             None if self.config.explore.strategy == 'nearest'
             else get_strategy(self.config.explore.strategy)
@@ -158,6 +161,27 @@ class Explorer:
         self._blocked = False
         self.local_maps_per_step.append(len(self.tree.maps))
         return self._decide(obs, t0, closure, new_nodes)
+
+    def track(self, obs: Observation) -> NDArray[np.float64] | None:
+        """Localize the moving robot on the nearest visited node; return the corrected path.
+
+        Call it every metre or two while following a path: the cloud is matched against the
+        stored cloud of the visited node nearest to the odometry estimate, and an accepted match
+        replaces that estimate. The returned ``(K, 2)`` path is the plan re-expressed in the
+        odometry frame (None when nothing was corrected). Odometry drift over a long path would
+        otherwise put the robot into door frames the map shows correctly.
+        """
+        if self._nearest is not None or self._current is None or self._odom_at_step is None:
+            return None
+        cloud = np.asarray(obs.cloud, dtype=float).reshape(-1, 2)
+        est = compose(self._robot_in_node, relative(self._odom_at_step, obs.odom_pose))
+        corrected = self._localize(cloud, est)
+        if corrected is est or self._plan_points is None:
+            return None
+        self._robot_in_node = corrected
+        self._odom_at_step = np.asarray(obs.odom_pose, dtype=float).copy()
+        odom_from_node = compose(obs.odom_pose, inverse(corrected))
+        return transform_points(odom_from_node, self._plan_points)
 
     def report_unreachable(self) -> None:
         """Tell the explorer the robot could not reach the last target (blocked on approach)."""
@@ -262,21 +286,30 @@ class Explorer:
         return TargetChoice(node=child, reason='passive', revisit=False)
 
     def _relocalize(self, cloud: NDArray[np.float64]) -> None:
-        """After a blocked move: match the cloud against the nearest visited node's cloud.
+        """After a blocked move: correct the robot's pose by matching (see ``_localize``).
 
         Odometry drift is what makes a robot bump into a door frame on a long path; planning again
-        from the drifted estimate would bump again. An accepted match moves the robot into that
-        node's frame at the matched pose (no edge is updated: this is not a loop closing).
+        from the drifted estimate would bump again.
+        """
+        self._robot_in_node = self._localize(cloud, self._robot_in_node)
+
+    def _localize(
+        self, cloud: NDArray[np.float64], est: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Match ``cloud`` against the nearest visited node's cloud; the corrected ``est``.
+
+        ``est`` and the result are robot poses in the current node's frame (``est`` itself when
+        no match is accepted). No edge is updated: this is localization, not a loop closing.
         """
         poses = self._poses()
-        here = compose(poses[self._current], self._robot_in_node)
+        here = compose(poses[self._current], est)
         visited = [n for n, node in self.tree.nodes.items() if node.visited]
         nearest = min(visited, key=lambda n: float(np.hypot(*(poses[n][:2] - here[:2]))))
-        result = self._match(nearest, cloud, relative(poses[nearest], here))
-        if result is not None:
-            self._current = nearest
-            self._robot_in_node = np.asarray(result.transform, dtype=float)
-            LOG.info('relocalized on node %d (ratio %.2f)', nearest, result.matching_ratio)
+        result = self._match(nearest, cloud, relative(poses[nearest], here), tracking=True)
+        if result is None:
+            return est
+        LOG.debug('localized on node %d (ratio %.2f)', nearest, result.matching_ratio)
+        return relative(poses[self._current], compose(poses[nearest], result.transform))
 
     def _visit_new(self, node: int, obs: Observation, cloud: NDArray[np.float64]) -> None:
         cfg = self.config
@@ -298,6 +331,7 @@ class Explorer:
     ) -> tuple[LoopClosure | None, list[int]]:
         """First visit of ``node``: Edge+, local map, frontier children, accidental loops."""
         prev = self._current
+        est = self._localize(cloud, est)
         distance = max(self._planned_length, float(np.hypot(est[0], est[1])))
         cov = edge_covariance(est, distance, abs(float(est[2])), self.config.odometry_noise)
         self.tree.add_actual_edge(prev, node, distance, est, cov)
@@ -364,7 +398,7 @@ class Explorer:
             bin_width_deg=cfg.frontier.bin_width_deg,
             min_group_cells=cfg.frontier.min_group_cells,
             standoff=cfg.frontier.standoff,
-            traversable=traversable, clearance=clearance,
+            traversable=traversable, clearance=clearance, states=merged_states,
         )
         self._mark_known_in(merged, node)
         if not groups:
@@ -462,9 +496,28 @@ class Explorer:
 
     # ------------------------------------------------------------------ loop closing (§3.2)
 
-    def _match(self, node: int, cloud: NDArray[np.float64], guess: NDArray[np.float64]):
-        """ICP of ``cloud`` against node's stored cloud; the result if accepted, else None."""
+    def _match(
+        self,
+        node: int,
+        cloud: NDArray[np.float64],
+        guess: NDArray[np.float64],
+        *,
+        tracking: bool = False,
+    ) -> sm.MatchResult | None:
+        """ICP of ``cloud`` against node's stored cloud; the result if accepted, else None.
+
+        Loop closing accepts a matching ratio above ``min_matching_ratio`` within
+        ``max_translation_correction`` / ``max_rotation_correction`` of ``guess``; localization
+        (``tracking``) accepts a lower ratio, ``min_tracking_ratio``, but only close to ``guess``,
+        which odometry over a few metres keeps within ``max_tracking_*``.
+        """
         lc = self.config.loop_closing
+        if tracking:
+            min_ratio = lc.min_tracking_ratio
+            max_t, max_r = lc.max_tracking_translation, lc.max_tracking_rotation
+        else:
+            min_ratio = lc.min_matching_ratio
+            max_t, max_r = lc.max_translation_correction, lc.max_rotation_correction
         reference = self.tree.nodes[node].cloud
         if reference is None:
             return None
@@ -477,13 +530,12 @@ class Explorer:
         except ScanMatchError as exc:
             LOG.info('scan matching against node %d failed: %s', node, exc)
             return None
-        if result.matching_ratio < lc.min_matching_ratio:
+        if result.matching_ratio < min_ratio:
             return None
         # A match far from the odometry estimate is more likely a look-alike place (or the
         # direction histogram's 180 degree ambiguity) than drift: reject it.
         off = relative(guess, result.transform)
-        if (np.hypot(off[0], off[1]) > lc.max_translation_correction
-                or abs(off[2]) > lc.max_rotation_correction):
+        if np.hypot(off[0], off[1]) > max_t or abs(off[2]) > max_r:
             LOG.info('match against node %d rejected: %.2f m, %.2f rad from the estimate',
                      node, np.hypot(off[0], off[1]), off[2])
             return None
@@ -648,6 +700,7 @@ class Explorer:
                 self.unreachable_targets += 1
         self._target = choice
         self._planned_length = plan.length_m
+        self._plan_points = plan.points
         odom_from_node = compose(obs.odom_pose, inverse(self._robot_in_node))
         goal_in_node = relative(self._poses()[self._current], self._poses()[choice.node])
         goal_in_node[2] = _end_heading(plan.points)
@@ -729,29 +782,38 @@ class Explorer:
         cells = grid.world_to_cell(local)
         if not grid.inside(cells).all():
             return None
-        traversable = self._traversable(map_id)
+        traversable, cost = self._traversable(map_id)
         res = grid.resolution
         margin = int(PLAN_WINDOW_MARGIN / res)
         lo = np.maximum(cells.min(axis=0) - margin, 0)
         hi = np.minimum(cells.max(axis=0) + margin + 1, traversable.shape)
-        window = traversable[lo[0]:hi[0], lo[1]:hi[1]]
-        result = planning.astar(window, cells[0] - lo, cells[1] - lo, resolution=res)
+        window = (slice(lo[0], hi[0]), slice(lo[1], hi[1]))
+        result = planning.astar(
+            traversable[window], cells[0] - lo, cells[1] - lo, resolution=res,
+            cell_cost=cost[window],
+        )
         if not result.found:
-            result = planning.astar(traversable, cells[0], cells[1], resolution=res)
+            result = planning.astar(
+                traversable, cells[0], cells[1], resolution=res, cell_cost=cost
+            )
             lo = np.zeros(2, dtype=np.int64)
         if not result.found:
             return None
         pts = grid.cell_to_world(result.cells + lo)
         return transform_points(map_in_root, pts), float(result.length_m)
 
-    def _traversable(self, map_id: int) -> NDArray[np.bool_]:
+    def _traversable(self, map_id: int) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        """The traversable mask and the clearance cost of a map, cached until it changes."""
         if map_id not in self._traversable_cache:
             cfg = self.config
             grid = self.tree.maps[map_id].grid
             states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
-            self._traversable_cache[map_id] = planning.inflate(
-                states, grid.resolution, cfg.robot.radius + cfg.robot.inflation_margin
+            radius = cfg.robot.radius + cfg.robot.inflation_margin
+            traversable, clearance = planning.inflate_with_clearance(
+                states, grid.resolution, radius
             )
+            cost = planning.clearance_cost(clearance, radius, radius + PATH_COMFORT_CLEARANCE)
+            self._traversable_cache[map_id] = (traversable, cost)
         return self._traversable_cache[map_id]
 
     def _count_closures(self, kind: str) -> int:
@@ -794,7 +856,8 @@ class _NearestFrontier:
         grid = self.grid
         states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
         radius = cfg.robot.radius + cfg.robot.inflation_margin
-        traversable = planning.inflate(states, grid.resolution, radius)
+        traversable, clearance = planning.inflate_with_clearance(states, grid.resolution, radius)
+        cost = planning.clearance_cost(clearance, radius, radius + PATH_COMFORT_CLEARANCE)
         robot_cell = grid.world_to_cell(pose[None, :2])[0]
         reach_cells = int(math.ceil(radius / grid.resolution)) + 1
         reachable = fr.reachable_region(traversable, robot_cell, reach_cells)
@@ -820,7 +883,7 @@ class _NearestFrontier:
             result = None
             if goal_cell is not None:
                 result = planning.astar(traversable, robot_cell, goal_cell,
-                                        resolution=grid.resolution)
+                                        resolution=grid.resolution, cell_cost=cost)
             if result is not None and result.found and len(result.cells) > 1:
                 break
             self.blacklist.append(groups[index].centroid)

@@ -4,15 +4,20 @@ Used by the simulator (``sim.world.Simulator.follow_path``) and by the ROS explo
 path of ``(K, 2)`` waypoints [m] and the robot's pose in the same frame, ``command`` returns
 ``(v [m/s], w [rad/s], done)``:
 
-- the nearest point of the path is tracked forward (never jumping back), and the carrot is the
-  point ``lookahead`` metres further along the path (the last waypoint near the end);
+- the carrot (the point pure pursuit steers to) moves forward along the path only: while it is
+  ``lookahead`` metres or more from the robot it stays; once the robot is nearer, it advances to
+  the first later path point that is ``lookahead`` away (the last waypoint when none is). A
+  monotone carrot cannot flicker between legs of a path that bends sharply or doubles back (an
+  arc-length carrot or a nearest-point tracker does: both were tried), so the robot always
+  reaches the end of any polyline;
 - heading error to the carrot above ``rotate_threshold``: rotate in place until it falls below
   ``rotate_exit`` (hysteresis), so a path that starts behind the robot is begun by turning;
 - otherwise pure pursuit: curvature ``kappa = 2 sin(alpha) / L_d`` with ``w = v kappa``, the
   speed capped by ``max_angular_speed / |kappa|`` and slowed near the goal so that the robot can
   stop there within its deceleration;
-- the default lookahead of 0.35 m keeps the corner cut of a 90 degree turn near 0.06 m (0.10 m
-  at 0.5 m), inside the planner's inflation margin (``robot.inflation_margin`` 0.08 m);
+- the default lookahead of 0.25 m keeps the corner cut of a 90 degree turn near 0.055 m (0.10 m
+  at 0.35 m, 0.11 m at 0.5 m; measured at 0.4 m/s), inside the planner's inflation margin
+  (``robot.inflation_margin`` 0.08 m);
 - every command is ramped from the previous one within the acceleration limits;
 - within ``goal_tolerance`` of the last waypoint it brakes (ramped) and reports ``done`` once the
   command has reached zero.
@@ -23,7 +28,6 @@ path, where numpy's per-call overhead would dominate.
 
 from __future__ import annotations
 
-import bisect
 import math
 
 import numpy as np
@@ -45,7 +49,7 @@ class PathFollower:
         robot: RobotConfig,
         goal_tolerance: float = 0.15,
         *,
-        lookahead: float = 0.35,
+        lookahead: float = 0.25,
         rotate_threshold: float = math.radians(45.0),
         rotate_exit: float = math.radians(15.0),
     ) -> None:
@@ -63,10 +67,10 @@ class PathFollower:
         self._xs: list[float] = []
         self._ys: list[float] = []
         self._cum: list[float] = [0.0]  # arc length at each waypoint [m]
-        self._seg = 0  # index of the segment nearest the robot
+        self._seg = 0  # index of the segment holding the carrot
         self._v = 0.0  # last commanded linear speed [m/s]
         self._w = 0.0  # last commanded angular speed [rad/s]
-        self._progress = 0.0  # arc length of the path point nearest the robot [m]
+        self._progress = 0.0  # arc length of the carrot along the path [m]
         self._rotating = False
         self._arrived = False
         self._done = True
@@ -111,7 +115,7 @@ class PathFollower:
 
     @property
     def progress(self) -> float:
-        """Arc length [m] of the path up to the point nearest the robot at the last command."""
+        """Arc length [m] of the path up to the carrot (never decreases along one path)."""
         return self._progress
 
     @property
@@ -145,8 +149,7 @@ class PathFollower:
             if v == 0.0 and w == 0.0:
                 self._done = True
             return v, w, self._done
-        self._progress = self._track(x, y)
-        tx, ty = self._carrot(self._progress + self.lookahead)
+        tx, ty = self._advance_carrot(x, y)
         dx, dy = tx - x, ty - y
         c, s = math.cos(theta), math.sin(theta)
         lx, ly = c * dx + s * dy, -s * dx + c * dy  # carrot in the robot frame
@@ -170,7 +173,7 @@ class PathFollower:
         if abs(kappa) > 1e-9:
             v_des = min(v_des, r.max_angular_speed / abs(kappa))
         # stop at the goal: v^2 <= 2 a (d - tol / 2) and v <= gain d
-        remaining = max(self._cum[-1] - self._progress, d_goal)
+        remaining = max(math.hypot(lx, ly) + self._cum[-1] - self._progress, d_goal)
         brake = math.sqrt(2.0 * r.max_linear_accel * max(remaining - 0.5 * self.goal_tolerance, 0))
         v_des = max(min(v_des, brake, GOAL_SPEED_GAIN * remaining), MIN_SPEED)
         v = _clamp(v_des, self._v - r.max_linear_accel * dt, self._v + r.max_linear_accel * dt)
@@ -188,39 +191,39 @@ class PathFollower:
         self._w = _clamp(w_des, self._w - dw, self._w + dw)
         return self._v, self._w
 
-    def _track(self, x: float, y: float) -> float:
-        """Advance the nearest-segment index; return the arc length of the nearest path point."""
+    def _advance_carrot(self, x: float, y: float) -> tuple[float, float]:
+        """Move the carrot forward if the robot at ``(x, y)`` is within the lookahead of it.
+
+        The new carrot is the first path point after the old one at ``lookahead`` or more from
+        the robot (found by intersecting each segment with the lookahead circle), or the last
+        waypoint. Return the carrot [m]; its arc length is ``self._progress``.
+        """
         xs, ys, cum = self._xs, self._ys, self._cum
         n_seg = len(xs) - 1
-        if n_seg == 0:
-            return 0.0
-        i0 = self._seg
-        horizon = max(self._progress, cum[i0]) + 2.0 * self.lookahead + 0.5
-        best_d2, best_s, best_i = math.inf, cum[i0], i0
-        i = i0
-        while i < n_seg and (i == i0 or cum[i] <= horizon):
+        ll = self.lookahead * self.lookahead
+        i, s = self._seg, self._progress
+        while i < n_seg:
             ax, ay = xs[i], ys[i]
             ex, ey = xs[i + 1] - ax, ys[i + 1] - ay
             length = cum[i + 1] - cum[i]
-            u = ((x - ax) * ex + (y - ay) * ey) / (length * length)
-            u = 0.0 if u < 0.0 else 1.0 if u > 1.0 else u
-            px, py = ax + u * ex - x, ay + u * ey - y
-            d2 = px * px + py * py
-            if d2 < best_d2:
-                best_d2, best_s, best_i = d2, cum[i] + u * length, i
+            u0 = min(1.0, max(0.0, (s - cum[i]) / length))
+            fx, fy = ax + u0 * ex - x, ay + u0 * ey - y
+            c = fx * fx + fy * fy - ll
+            if c >= 0.0:  # (still) at least a lookahead away: the carrot
+                self._seg, self._progress = i, cum[i] + u0 * length
+                return ax + u0 * ex, ay + u0 * ey
+            # inside the circle: leave it where |f + t e|^2 = L^2, t >= 0 (the larger root)
+            a = length * length
+            b = 2.0 * (fx * ex + fy * ey)
+            t = (-b + math.sqrt(max(b * b - 4.0 * a * c, 0.0))) / (2.0 * a)
+            if u0 + t <= 1.0:
+                u = u0 + t
+                self._seg, self._progress = i, cum[i] + u * length
+                return ax + u * ex, ay + u * ey
             i += 1
-        self._seg = best_i
-        return best_s
-
-    def _carrot(self, s: float) -> tuple[float, float]:
-        """Return the path point at arc length ``s`` [m] (clamped to the ends)."""
-        cum = self._cum
-        if s >= cum[-1]:
-            return self._xs[-1], self._ys[-1]
-        i = max(bisect.bisect_right(cum, s) - 1, 0)
-        u = (s - cum[i]) / (cum[i + 1] - cum[i])
-        xs, ys = self._xs, self._ys
-        return xs[i] + u * (xs[i + 1] - xs[i]), ys[i] + u * (ys[i + 1] - ys[i])
+            s = cum[i]
+        self._seg, self._progress = max(n_seg - 1, 0), cum[-1]
+        return xs[-1], ys[-1]
 
 
 def _clamp(value: float, lo: float, hi: float) -> float:

@@ -29,7 +29,8 @@ Segmentation (§3.1, the paper's ref. 21 gives no numbers; our rule):
 Defaults (``frontier.bin_width_deg = 5.0``, ``frontier.min_group_cells = 8``): at 5 deg a bin is
 0.35 m wide at 4 m (about the robot's diameter, 0.54 m, at 6 m), so two doorways a robot could
 tell apart at mid range fall into different bins, while bins stay wide enough that a continuous
-frontier at close range never shows an empty bin inside it. 8 cells are 0.4 m at 0.05 m cells,
+frontier farther than 0.6 m (11.5 cells: 1 cell subtends less than 5 deg) never shows an empty
+bin inside it (nearer, one may be split in two). 8 cells are 0.4 m at 0.05 m cells,
 less than the robot's width (0.54 m): a shorter frontier is a gap the robot cannot pass or scan
 noise, and would only add nodes.
 """
@@ -284,7 +285,8 @@ def segment_frontiers_with_stats(
     ``component`` its part connected to the robot (computed when None); ``clearance`` [m] pulls
     representatives away from walls; ``states`` (the grid's states, computed from ``grid`` when
     None) checks that the representative connects to the group through free space (``FREE`` or
-    traversable cells). Groups come ordered by their middle's bearing, from -pi.
+    traversable cells). Groups come ordered by their middle's bearing, from -pi. Raises
+    ``PlanningError`` on mismatched shapes, or a robot outside the grid when ``component`` is None.
     """
     front = np.asarray(mask, dtype=bool)
     trav = np.asarray(traversable, dtype=bool)
@@ -353,10 +355,11 @@ def segment_frontiers_with_stats(
         if rep is None:
             stats.dropped_no_representative += 1
             continue
-        mean_dir = math.atan2(np.sin(gbear).sum(), np.cos(gbear).sum())
-        dev = np.mod(gbear - mean_dir + math.pi, 2.0 * math.pi) - math.pi
-        span = np.array([mean_dir + dev.min(), mean_dir + dev.max()])
-        span = math.pi - np.mod(math.pi - span, 2.0 * math.pi)  # wrap to (-pi, pi]
+        # Bearing range: the circle minus the largest gap between the group's bearings.
+        b = np.sort(gbear)
+        gaps = np.diff(np.append(b, b[0] + 2.0 * math.pi))
+        widest = int(np.argmax(gaps))
+        span = np.array([b[(widest + 1) % len(b)], b[widest]])
         group = FrontierGroup(
             cells=gcells,
             size=int(n),

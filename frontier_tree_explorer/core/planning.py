@@ -12,10 +12,12 @@ two cells are connected exactly when they are 4-connected, which ``core.frontier
 Why two searches: a pure-Python A* (``heapq``, octile heuristic) costs about 3 us per expanded
 cell, so it is the fastest for short or open queries but too slow when it has to expand tens of
 thousands of cells around obstacles. ``astar`` therefore runs A* under an expansion budget
-(``max_expansions``) and, past it, finishes the query with ``scipy.sparse.csgraph.dijkstra`` (C)
-on the grid graph (``GridGraph``), which needs about 25 ms for a whole 400 x 400 grid. Both give an
-optimal path length; ties may give different cells. ``distance_field`` gives the geodesic distance
-from one cell to every cell in one Dijkstra run, for one node to many candidates at once.
+(``max_expansions``, by default a fortieth of the traversable cells, a third of the cost of
+the fallback) and, past it, finishes the query with ``scipy.sparse.csgraph.dijkstra`` (C) on the
+grid graph of the traversable cells (``GridGraph``), which needs about 25 ms for a fully
+traversable 400 x 400 grid and a few ms for a typical local map. Both give an optimal path
+length; ties may give different cells. ``distance_field`` gives the geodesic distance from one
+cell to every cell in one Dijkstra run, for one node to many candidates at once.
 """
 
 from __future__ import annotations
@@ -172,9 +174,10 @@ class GridGraph:
     and a full Dijkstra about 15 ms.
     """
 
-    def __init__(self, traversable: ArrayLike) -> None:
+    def __init__(self, traversable: ArrayLike, cell_cost: ArrayLike | None = None) -> None:
         mask = _check_mask(traversable)
         self.traversable = mask
+        self.cell_cost = None if cell_cost is None else np.asarray(cell_cost, dtype=float)
         self.shape: tuple[int, int] = mask.shape  # type: ignore[assignment]
         rows, cols = self.shape
         self.cells = np.argwhere(mask)  # (n, 2) [row, col] of node i
@@ -202,6 +205,10 @@ class GridGraph:
             weights[k] = length
         indices = nbr[ok]
         data = np.broadcast_to(weights, (n, 8))[ok]
+        if self.cell_cost is not None:
+            # a step costs its length times the mean cost of the two cells it joins
+            node_cost = self.cell_cost[mask]
+            data = data * 0.5 * (np.repeat(node_cost, ok.sum(axis=1)) + node_cost[indices])
         indptr = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(ok.sum(axis=1), out=indptr[1:])
         self.matrix = csr_matrix((data, indices, indptr), shape=(n, n))
@@ -230,7 +237,10 @@ class GridGraph:
     def path(
         self, start: tuple[int, int], goal: tuple[int, int]
     ) -> tuple[float, NDArray[np.int64]]:
-        """Return ``(length [cells], (K, 2) cells start..goal)``; ``(inf, empty)`` if none."""
+        """Return ``(cost [cells], (K, 2) cells start..goal)``; ``(inf, empty)`` if none.
+
+        The cost is the length [cells] without ``cell_cost``.
+        """
         empty = np.zeros((0, 2), dtype=np.int64)
         if not (self.traversable[start] and self.traversable[goal]):
             return math.inf, empty
@@ -268,16 +278,26 @@ def _octile(dr: int, dc: int) -> float:
 
 
 def _astar_budget(
-    mask: NDArray[np.bool_], start: tuple[int, int], goal: tuple[int, int], max_expansions: int
+    mask: NDArray[np.bool_],
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    max_expansions: int,
+    cell_cost: NDArray[np.float64] | None = None,
 ) -> tuple[str, float, list[tuple[int, int]], int]:
-    """A* with heapq on a padded flat grid; returns ``(status, length, cells, expansions)``.
+    """A* with heapq on a padded flat grid; returns ``(status, cost, cells, expansions)``.
 
     ``status`` is 'found', 'none' (the start's component holds no goal) or 'budget'. Written by
-    hand because scipy has no A*; the inner loop uses flat indices and precomputed offsets.
+    hand because scipy has no A*; the inner loop uses flat indices and precomputed offsets. With
+    ``cell_cost`` (>= 1 everywhere) a step costs its length times the mean of its two cells'
+    costs; the octile heuristic stays admissible.
     """
     rows, cols = mask.shape
     width = cols + 2
     free = bytes(np.pad(mask, 1, constant_values=False).astype(np.uint8).ravel())
+    weight = (
+        None if cell_cost is None
+        else np.pad(np.asarray(cell_cost, dtype=float), 1, constant_values=1.0).ravel().tolist()
+    )
     s = (start[0] + 1) * width + start[1] + 1
     g = (goal[0] + 1) * width + goal[1] + 1
     gr, gc = goal[0] + 1, goal[1] + 1
@@ -310,7 +330,7 @@ def _astar_budget(
                 continue
             if corner is not None and not (free[u + corner[0]] and free[u + corner[1]]):
                 continue
-            ng = gu + length
+            ng = gu + (length if weight is None else length * 0.5 * (weight[u] + weight[v]))
             if ng < cost.get(v, math.inf):
                 cost[v] = ng
                 came[v] = u
@@ -335,16 +355,21 @@ def astar(
     *,
     resolution: float,
     snap_radius_cells: float = 6,
-    max_expansions: int = 3000,
+    max_expansions: int | None = None,
     graph: GridGraph | None = None,
+    cell_cost: ArrayLike | None = None,
 ) -> PathResult:
     """Return the shortest 8-connected path (no corner cutting) from ``start`` to ``goal`` cells.
 
+    With ``cell_cost`` ((rows, cols), >= 1) the path minimises length times cost instead (see
+    ``clearance_cost``); ``length_cells`` / ``length_m`` are still the path's geometric length.
+
     A start or goal that is not traversable is moved to the nearest traversable cell within
     ``snap_radius_cells`` (``start_snapped`` / ``goal_snapped``). Runs A* (octile heuristic) for
-    at most ``max_expansions`` expanded cells, then finishes with Dijkstra on ``graph`` (built
-    when not given; it must come from the same mask). No path: ``found=False``, never an
-    exception; a start or goal outside the grid raises ``PlanningError``.
+    at most ``max_expansions`` expanded cells (None: a fortieth of the traversable cells), then
+    finishes with Dijkstra on ``graph`` (built when not given; it must come from the same mask).
+    No path: ``found=False``, never an exception; a start or goal outside the grid raises
+    ``PlanningError``.
     """
     mask = _check_mask(traversable)
     if not (math.isfinite(resolution) and resolution > 0):
@@ -376,17 +401,43 @@ def astar(
         return result(False, [], math.inf, 'none', 0)
     if s == g:
         return result(True, [s], 0.0, 'astar', 0)
-    status, length, cells, expansions = _astar_budget(mask, s, g, max_expansions)
+    if max_expansions is None:
+        # A* costs about 4 us per expansion, Dijkstra (graph build + run) about 0.3 us per
+        # traversable cell: A* may take about a third of Dijkstra's time before switching.
+        max_expansions = max(200, int(np.count_nonzero(mask)) // 40)
+    costs = None if cell_cost is None else np.asarray(cell_cost, dtype=float)
+    status, length, cells, expansions = _astar_budget(mask, s, g, max_expansions, costs)
     if status == 'found':
-        return result(True, cells, length, 'astar', expansions)
+        return result(True, cells, _cells_length(cells), 'astar', expansions)
     if status == 'none':
         return result(False, [], math.inf, 'astar', expansions)
     if graph is None or graph.shape != mask.shape:
-        graph = GridGraph(mask)
+        graph = GridGraph(mask, costs)
     length, path = graph.path(s, g)
     if len(path) == 0:
         return result(False, [], math.inf, 'dijkstra', expansions)
-    return result(True, path, length, 'dijkstra', expansions)
+    return result(True, path, _cells_length(path), 'dijkstra', expansions)
+
+
+def _cells_length(cells: ArrayLike) -> float:
+    """Return the length [cells] of a path of 8-connected ``(K, 2)`` cells."""
+    steps = np.abs(np.diff(np.asarray(cells, dtype=np.int64).reshape(-1, 2), axis=0))
+    return float(np.sum(np.where(steps.sum(axis=1) == 2, SQRT2, 1.0)))
+
+
+def clearance_cost(
+    clearance: ArrayLike, radius: float, comfort: float, weight: float = 4.0
+) -> NDArray[np.float64]:
+    """Return a ``(rows, cols)`` cell cost >= 1 that keeps paths off walls where there is room.
+
+    1 where the clearance [m] is at least ``comfort``, rising linearly to ``1 + weight`` at
+    ``radius`` (the inflation limit). A path then runs down the middle of a door or corridor
+    instead of grazing its edge, which leaves room for a follower's corner cutting and odometry
+    drift (Nav2's inflation cost serves the same end).
+    """
+    c = np.asarray(clearance, dtype=float)
+    span = max(comfort - radius, 1e-9)
+    return 1.0 + weight * np.clip((comfort - c) / span, 0.0, 1.0)
 
 
 def path_length_m(points: ArrayLike) -> float:

@@ -137,7 +137,10 @@ def _thin_indices(points: FloatArray, spacing: float) -> list[int]:
 
 
 def bhattacharyya_distance(h1: ArrayLike, h2: ArrayLike) -> float:
-    """Return ``D_B(H1, H2) = -ln sum_k sqrt(h1(k) h2(k))`` (eq. 1), in ``[0, MAX_BHATTACHARYYA]``."""
+    """Return ``D_B(H1, H2) = -ln sum_k sqrt(h1(k) h2(k))`` (eq. 1), clipped to a finite range.
+
+    The result lies in ``[0, MAX_BHATTACHARYYA]``: histograms sharing no bin give the maximum.
+    """
     bc = float(np.sum(np.sqrt(np.asarray(h1, dtype=float) * np.asarray(h2, dtype=float))))
     return float(min(max(-np.log(max(bc, 1e-12)), 0.0), MAX_BHATTACHARYYA))
 
@@ -229,167 +232,13 @@ def matching_ratio(
     cur = np.asarray(current_transformed, dtype=float).reshape(-1, 2)
     if len(ref) == 0 or len(cur) == 0:
         return 0.0
-    dist, _ = cKDTree(ref).query(cur, k=1, distance_upper_bound=correspondence_distance)
+    return _ratio(cKDTree(ref), len(ref), cur, correspondence_distance)
+
+
+def _ratio(tree: cKDTree, n_ref: int, moved: FloatArray, distance: float) -> float:
+    dist, _ = tree.query(moved, k=1, distance_upper_bound=distance)
     c = int(np.count_nonzero(np.isfinite(dist)))
-    return min(1.0, c / min(len(ref), len(cur)))  # eq. 3
-
-
-# --------------------------------------------------------------------------------------------
-# Translation search on a likelihood field
-
-
-class _LikelihoodField:
-    """A truncated-Gaussian likelihood field of the reference points on a raster [m]."""
-
-    def __init__(self, reference: FloatArray, resolution: float, margin: float, sigma: float):
-        self.resolution = resolution
-        self.origin = reference.min(axis=0) - margin
-        shape = np.ceil((reference.max(axis=0) + margin - self.origin) / resolution).astype(int)
-        shape = shape + 1
-        occupied = np.zeros((shape[1], shape[0]), dtype=bool)  # [row = y, col = x]
-        cells = np.floor((reference - self.origin) / resolution).astype(int)
-        occupied[cells[:, 1], cells[:, 0]] = True
-        # scipy's EDT of the free cells is the distance to the nearest reference cell.
-        dist = ndimage.distance_transform_edt(~occupied) * resolution
-        self.field = np.exp(-0.5 * (dist / sigma) ** 2)
-        self.field[dist > 3.0 * sigma] = 0.0
-
-    def best_offsets(
-        self, points: FloatArray, window: float, count: int
-    ) -> tuple[FloatArray, FloatArray]:
-        """Score every ``(dx, dy)`` on the raster within ``+-window`` [m]; return the best."""
-        res = self.resolution
-        steps = int(round(window / res))
-        offs = np.arange(-steps, steps + 1)
-        cells = np.floor((points - self.origin) / res).astype(int)  # (M, 2) [col, row]
-        rows, cols = self.field.shape
-        # Pad the field with zeros so that every shifted cell of a point that can reach the
-        # field stays inside the array; points farther out score 0 whatever the shift.
-        pad = 2 * steps + 1
-        field = np.pad(self.field, pad)
-        inside = (
-            (cells[:, 0] >= -steps - 1) & (cells[:, 0] <= cols + steps)
-            & (cells[:, 1] >= -steps - 1) & (cells[:, 1] <= rows + steps)
-        )
-        c = cells[inside, 0] + pad
-        r = cells[inside, 1] + pad
-        # score[i, j] = sum over points of field[r + offs[i], c + offs[j]], vectorised.
-        sub = field[r[:, None, None] + offs[None, :, None], c[:, None, None] + offs[None, None, :]]
-        score = sub.sum(axis=0) / max(len(points), 1)  # mean likelihood per point
-        flat = np.argsort(score, axis=None)[::-1][:count]
-        ii, jj = np.unravel_index(flat, score.shape)
-        return np.stack([offs[jj] * res, offs[ii] * res], axis=1), score[ii, jj]
-
-
-# --------------------------------------------------------------------------------------------
-# ICP with kiss-icp on a voxel pyramid
-
-
-def _lift(points: FloatArray) -> FloatArray:
-    return np.column_stack([points, np.zeros(len(points))])
-
-
-def _se2_to_matrix(pose: ArrayLike) -> FloatArray:
-    x, y, t = np.asarray(pose, dtype=float)
-    m = np.eye(4)
-    c, s = math.cos(t), math.sin(t)
-    m[:2, :2] = [[c, -s], [s, c]]
-    m[0, 3], m[1, 3] = x, y
-    return m
-
-
-def _matrix_to_se2(m: FloatArray) -> FloatArray:
-    """Project a 4x4 rigid transform onto SE(2): ``(x, y, yaw)``."""
-    return np.array([m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])])
-
-
-class _Pyramid:
-    """kiss-icp voxel hash maps of one reference cloud, coarse to fine, and a registration."""
-
-    def __init__(self, reference: FloatArray, voxel_sizes: Sequence[float]):
-        self.voxel_sizes = [float(v) for v in voxel_sizes]
-        ref3 = kiss_icp_pybind._Vector3dVector(_lift(reference))
-        self.maps = []
-        for v in self.voxel_sizes:
-            vmap = kiss_icp_pybind._VoxelHashMap(
-                voxel_size=v, max_distance=1e6, max_points_per_voxel=20
-            )
-            vmap._add_points(ref3)
-            self.maps.append(vmap)
-        # One thread: the machine's cores are shared; the clouds are small.
-        self.registration = kiss_icp_pybind._Registration(
-            max_num_iterations=15, convergence_criterion=1e-3, max_num_threads=1
-        )
-
-    def sources(self, current: FloatArray) -> list[kiss_icp_pybind._Vector3dVector]:
-        """Return ``current`` lifted to 3D and downsampled to half of each stage's voxel size."""
-        cur3 = kiss_icp_pybind._Vector3dVector(_lift(current))
-        return [kiss_icp_pybind._voxel_down_sample(cur3, 0.5 * v) for v in self.voxel_sizes]
-
-    def align(
-        self,
-        sources: list[kiss_icp_pybind._Vector3dVector],
-        start: ArrayLike,
-        stages: slice = slice(None),
-    ) -> FloatArray:
-        """Refine the SE(2) pose ``start`` of the current cloud in the reference frame.
-
-        ``sources`` come from ``sources``; ``stages`` selects the pyramid levels to run.
-        """
-        m = _se2_to_matrix(start)
-        levels = list(zip(self.voxel_sizes, self.maps, sources, strict=True))[stages]
-        for v, vmap, src in levels:
-            # kiss-icp looks for neighbours only in the 27 voxels around a point, so each stage
-            # corrects errors up to about one voxel; the next, finer stage starts from its result.
-            m = self.registration._align_points_to_map(
-                points=src,
-                voxel_map=vmap,
-                initial_guess=m,
-                max_correspondance_distance=2.0 * v,
-                kernel=v / 3.0,
-            )
-        pose = _matrix_to_se2(m)
-        pose[2] = wrap_angle(pose[2])
-        return pose
-
-
-def _rmse(reference_tree: cKDTree, moved: FloatArray, distance: float) -> float:
-    dist, _ = reference_tree.query(moved, k=1, distance_upper_bound=distance)
-    good = np.isfinite(dist)
-    return float(np.sqrt(np.mean(dist[good] ** 2))) if np.any(good) else math.nan
-
-
-def match_scans(
-    reference: ArrayLike,
-    current: ArrayLike,
-    initial_guess: ArrayLike | None = None,
-    *,
-    correspondence_distance: float = 0.1,
-    voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
-    translation_search: bool = True,
-    translation_window: float = 1.0,
-    translation_resolution: float = 0.1,
-    heading_peaks: int = 2,
-    refine_starts: int = 2,
-) -> MatchResult:
-    """Match ``current`` (M, 2) against ``reference`` (N, 2) [m]; return the best ``MatchResult``.
-
-    Start poses: ``initial_guess`` (3,) if given, and the histogram's ``heading_peaks`` best
-    shifts, each as ``theta`` and ``theta + pi``, placed at the guess's translation (or 0). With
-    ``translation_search`` each heading's translation is first chosen by a correlative search on
-    the reference's likelihood field (raster ``translation_resolution`` [m], offsets within
-    ``+-translation_window`` [m]). Every start runs the coarse levels of ``voxel_pyramid`` [m]
-    (kiss-icp); the ``refine_starts`` best by matching ratio run the fine levels, and the result
-    with the highest matching ratio (eq. 3, at ``correspondence_distance`` [m]) wins. Raises
-    ``ScanMatchError`` for fewer than 10 finite points in either cloud.
-    """
-    ref = np.asarray(reference, dtype=float).reshape(-1, 2)
-    cur = np.asarray(current_transformed, dtype=float).reshape(-1, 2)
-    if len(ref) == 0 or len(cur) == 0:
-        return 0.0
-    dist, _ = cKDTree(ref).query(cur, k=1, distance_upper_bound=correspondence_distance)
-    c = int(np.count_nonzero(np.isfinite(dist)))
-    return min(1.0, c / min(len(ref), len(cur)))  # eq. 3
+    return min(1.0, c / min(n_ref, len(moved)))  # eq. 3
 
 
 # --------------------------------------------------------------------------------------------
@@ -569,7 +418,8 @@ def match_scans(
         for theta in headings:
             moved = transform_points([centre[0], centre[1], theta], thin)
             offs, _ = field.best_offsets(moved, translation_window, 1)
-            starts.append((np.array([centre[0] + offs[0, 0], centre[1] + offs[0, 1], theta]), theta))
+            pose = np.array([centre[0] + offs[0, 0], centre[1] + offs[0, 1], theta])
+            starts.append((pose, theta))
     else:
         starts = [(np.array([centre[0], centre[1], theta]), theta) for theta in headings]
     if initial_guess is not None:
@@ -580,22 +430,23 @@ def match_scans(
     # only for the ``refine_starts`` starts with the best matching ratio after the coarse ones.
     pyramid = _Pyramid(ref, voxel_pyramid)
     sources = pyramid.sources(cur)
+    tree = cKDTree(ref)
     n_coarse = max(1, sum(1 for v in pyramid.voxel_sizes if v > 0.15))
     coarse = []
     for start, theta in starts:
         pose = pyramid.align(sources, start, slice(0, n_coarse))
-        ratio = matching_ratio(ref, transform_points(pose, cur), correspondence_distance)
+        ratio = _ratio(tree, len(ref), transform_points(pose, cur), correspondence_distance)
         coarse.append((ratio, pose, theta))
     coarse.sort(key=lambda item: -item[0])
     best: tuple[float, FloatArray, float] | None = None
     for _, pose0, theta in coarse[: max(1, refine_starts)]:
         pose = pyramid.align(sources, pose0, slice(n_coarse, None))
-        ratio = matching_ratio(ref, transform_points(pose, cur), correspondence_distance)
+        ratio = _ratio(tree, len(ref), transform_points(pose, cur), correspondence_distance)
         if best is None or ratio > best[0]:
             best = (ratio, pose, theta)
     assert best is not None
     ratio, pose, theta = best
-    rmse = _rmse(cKDTree(ref), transform_points(pose, cur), correspondence_distance)
+    rmse = _rmse(tree, transform_points(pose, cur), correspondence_distance)
     return MatchResult(
         transform=pose,
         matching_ratio=ratio,

@@ -35,12 +35,12 @@ At each arrival (the robot stopped at its goal, or at the start) the node merges
 and rear scans into one 360 degree cloud (odometry history for the motion between them), calls
 ``Explorer.step`` and follows the returned path with ``core.follower.PathFollower`` at 20 Hz, or,
 with ``node.goals_only``, publishes ``goal_pose`` and waits until odometry is within
-``node.goal_tolerance`` of it. A collision guard stops the robot when the latest scans show a point
-in its driving corridor within ``node.collision_distance``; after a few retries the target is
-reported unreachable and the explorer asked again. A watchdog sends zero velocity when the
-odometry or both scans are older than ``node.sensor_timeout``, when paused and on shutdown; one
-silent scanner is tolerated with a warning. All times are the node's clock (``use_sim_time``
-works).
+``node.goal_tolerance`` of it. A collision guard stops the robot when the latest scans show a
+point in its driving corridor (the path ahead) within ``node.collision_distance`` of its front;
+after a few retries the target is reported unreachable and the explorer asked again. A watchdog
+sends zero velocity when the odometry or both scans are older than ``node.sensor_timeout``, when
+paused and on shutdown; one silent scanner is tolerated with a warning. All times are the node's
+clock (``use_sim_time`` works).
 """
 
 from __future__ import annotations
@@ -116,6 +116,44 @@ def coverage_estimate(grid: LocalGrid | None, config: ExplorerConfig) -> dict[st
     }
 
 
+def obstacle_on_path(
+    points: np.ndarray,
+    pose: np.ndarray,
+    path: np.ndarray,
+    progress: float,
+    length: float,
+    half_width: float,
+    spacing: float = 0.05,
+) -> bool:
+    """True if one of ``points`` (N, 2) lies in the driving corridor ahead [m].
+
+    ``points`` are in the robot frame, the robot at ``pose`` (3,) in the path's (odometry)
+    frame. The corridor's centre line runs from the robot's position to the path point at arc
+    length ``progress`` and on along the ``(K, 2)`` path for ``length`` metres (no farther than
+    its end), sampled every ``spacing`` metres; a point counts when it is ahead of the robot
+    (x > 0 in the robot frame) and within ``half_width`` of the centre line. Walls the planner
+    kept its inflation distance from never count; an unmapped obstacle on the path does.
+    """
+    ahead = points[points[:, 0] > 0.0]
+    if ahead.shape[0] == 0:
+        return False
+    world = transform_points(pose, ahead)
+    pts = np.asarray(path, dtype=float).reshape(-1, 2)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    s0 = min(max(progress, 0.0), cum[-1])
+    s = np.append(np.arange(s0, min(s0 + length, cum[-1]), spacing), min(s0 + length, cum[-1]))
+    line = np.stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])], axis=1)
+    gap = float(np.hypot(*(line[0] - pose[:2])))
+    f = np.linspace(0.0, 1.0, max(int(gap / spacing) + 1, 2))[:, None]
+    connector = pose[:2] + f * (line[0] - pose[:2])
+    centre = np.concatenate([connector, line])
+    near = world[np.hypot(*(world - pose[:2]).T) < length + gap + half_width]
+    if near.shape[0] == 0:
+        return False
+    d = np.hypot(near[:, None, 0] - centre[None, :, 0], near[:, None, 1] - centre[None, :, 1])
+    return bool(np.any(d < half_width))
+
+
 class ExplorerNode(Node):
     """Exploration with a frontier tree on a differential-drive robot with two scanners."""
 
@@ -159,6 +197,7 @@ class ExplorerNode(Node):
         self._progress_time = 0.0
         self._goal_sent_at = 0.0
         self._trajectory: list[np.ndarray] = []  # odometry-frame positions (2,)
+        self._path: np.ndarray | None = None  # (K, 2) the path being followed (odometry frame)
         self._saved_final = False
 
         self.create_subscription(
@@ -395,6 +434,7 @@ class ExplorerNode(Node):
             self._set_state('waiting_goal')
             return
         self.follower.set_path(path)
+        self._path = path
         self._best_progress, self._progress_time = -math.inf, now
         self._set_state('moving')
 
@@ -404,8 +444,7 @@ class ExplorerNode(Node):
             self.stop_robot()
             self._set_state('arriving')
             return
-        remaining = self.follower.path_length - self.follower.progress
-        if v > 0.0 and self.obstacle_ahead(v, w, fresh, remaining):
+        if v > 0.0 and self.obstacle_ahead(fresh):
             self._retries += 1
             self.stop_robot()
             if self._retries > MAX_BLOCKED_RETRIES:
@@ -437,40 +476,30 @@ class ExplorerNode(Node):
         self._stop_since = None
         self.send_velocity(v, w)
 
-    def obstacle_ahead(
-        self, v: float, w: float, fresh: list[str], remaining: float = math.inf
-    ) -> bool:
-        """True if a point of the latest scans lies on the arc the robot drives next.
+    def obstacle_ahead(self, fresh: list[str]) -> bool:
+        """True if a point of the latest scans lies in the corridor of the path ahead.
 
-        The arc is the next ``node.collision_distance`` metres (no farther than the
-        ``remaining`` path length [m]) at the commanded curvature ``w / v``; a point counts when
-        it is ahead of the robot's centre (x > 0 in the robot frame) and within
-        ``GUARD_RADIUS_FACTOR * robot.radius`` of a point of that arc, i.e. in the corridor the
-        robot's body sweeps.
+        See ``obstacle_on_path``: the corridor follows the path from the robot to
+        ``robot.radius + node.collision_distance`` ahead of its centre (its front plus the
+        collision distance), ``GUARD_RADIUS_FACTOR * robot.radius`` wide on either side.
         """
         pts = []
         for k in fresh:
-            scan = self._scans[k]
             try:
-                hits = scan_to_points(scan, max_range=self.config.scan.max_range).points
+                hits = scan_to_points(self._scans[k], max_range=self.config.scan.max_range).points
             except ScanError:
                 continue
             pts.append(transform_points(self.mounts[k], hits))
-        if not pts:
+        if not pts or self._path is None:
             return False
-        p = np.concatenate(pts)
-        reach = self.config.robot.radius + self.config.node.collision_distance
-        near = p[(p[:, 0] > 0.0) & (np.hypot(p[:, 0], p[:, 1]) < reach + 0.3)]
-        if near.shape[0] == 0:
-            return False
-        kappa = w / v
-        s = np.linspace(0.0, min(self.config.node.collision_distance, remaining), 8)
-        if abs(kappa) < 1e-6:
-            arc = np.stack([s, np.zeros_like(s)], axis=1)
-        else:
-            arc = np.stack([np.sin(kappa * s) / kappa, (1 - np.cos(kappa * s)) / kappa], axis=1)
-        d = np.hypot(near[:, None, 0] - arc[None, :, 0], near[:, None, 1] - arc[None, :, 1])
-        return bool(np.any(d < GUARD_RADIUS_FACTOR * self.config.robot.radius))
+        r = self.config.robot.radius
+        half = GUARD_RADIUS_FACTOR * r
+        # the centre line stops short by the half width: the corridor's far end is then
+        # robot.radius + node.collision_distance ahead of the robot's centre
+        length = max(r + self.config.node.collision_distance - half, 0.0)
+        return obstacle_on_path(
+            np.concatenate(pts), self._pose, self._path, self.follower.progress, length, half
+        )
 
     def _wait_goal(self, now: float) -> None:
         if np.hypot(*(self._pose[:2] - self.goal[:2])) <= self.config.node.goal_tolerance:
@@ -553,7 +582,12 @@ class ExplorerNode(Node):
         out = Path(out_dir or self.config.node.output_dir).expanduser().resolve()
         out.mkdir(parents=True, exist_ok=True)
         grid = self.explorer.global_map()
-        grid.save_map_server(out / 'map')
+        # the file says free / occupied where the explorer itself does (its thresholds)
+        grid.save_map_server(
+            out / 'map',
+            free_thresh=self.config.grid.free_probability,
+            occupied_thresh=self.config.grid.occupied_probability,
+        )
         poses = self.explorer.node_poses()
         record = tree_record(self.explorer.tree, poses)
         record['map_to_odom'] = [float(v) for v in self.explorer.map_to_odom()]

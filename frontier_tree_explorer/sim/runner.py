@@ -32,6 +32,8 @@ FALSE_LOOP_TRANSLATION = 0.3
 FALSE_LOOP_ROTATION = np.deg2rad(5.0)
 # Longest time the robot may take to follow one path before it counts as blocked [s].
 MAX_LEG_TIME = 600.0
+# While following a path the robot localizes (``Explorer.track``) every this far [m].
+TRACK_EVERY = 2.0
 
 SUMMARY_KEYS = (
     'completed', 'strategy', 'travel_distance_cells', 'travel_distance_m', 'movements', 'nodes',
@@ -102,11 +104,10 @@ def run_exploration(
             on_step(explorer.steps, decision)
         if decision.complete or decision.target_node is None:
             break
-        follow = sim.follow_path(decision.path, max_time=MAX_LEG_TIME)
+        reached = _follow_with_tracking(sim, explorer, config, decision.path, true_path)
         travel_m += decision.path_length_m
         movements += 1
-        true_path.append(sim.true_pose[:2].copy())
-        if follow.blocked or not follow.reached:
+        if not reached:
             explorer.report_unreachable()
     final_coverage = _coverage(explorer, config, gt, start, reachable)
     if coverage_every:
@@ -135,6 +136,48 @@ def run_exploration(
         'wall_time_s': time.perf_counter() - wall0,
     }
     return RunResult(summary, explorer, np.array(true_path), curve, start)
+
+
+def _follow_with_tracking(
+    sim: Simulator,
+    explorer: Explorer,
+    config: ExplorerConfig,
+    path: NDArray[np.float64],
+    true_path: list[NDArray[np.float64]],
+) -> bool:
+    """Drive ``path`` (odometry frame) piece by piece, localizing between pieces."""
+    remaining = path
+    while True:
+        piece, rest = split_path(remaining, TRACK_EVERY)
+        follow = sim.follow_path(piece, max_time=MAX_LEG_TIME)
+        true_path.append(sim.true_pose[:2].copy())
+        if follow.blocked or not follow.reached:
+            return False
+        if len(rest) == 0:
+            return True
+        corrected = explorer.track(observe(sim, config))
+        remaining = rest if corrected is None else remaining_path(corrected, sim.odom_pose[:2])
+
+
+def split_path(
+    path: NDArray[np.float64], length: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Split ``(K, 2)`` waypoints after ``length`` [m] of arc: ``(piece, rest)``.
+
+    The piece ends at the first waypoint past ``length``; ``rest`` starts there (empty when
+    the piece is the whole path).
+    """
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    k = int(np.searchsorted(arc, length))
+    if k >= len(path) - 1:
+        return path, path[:0]
+    return path[: k + 1], path[k:]
+
+
+def remaining_path(path: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return ``path`` from its waypoint nearest to ``xy`` on."""
+    k = int(np.argmin(np.hypot(*(path - xy).T)))
+    return path[k:]
 
 
 def _coverage(explorer, config, gt, start, reachable) -> float:

@@ -10,7 +10,9 @@ coverage, ``local_maps_final``, completed and wall time) per start and strategy 
 and the BFS vs DFS comparison (mean travel ratio, starts where BFS travels less). Writes
 ``OUT/table.md``, ``OUT/results.json`` (every summary, its coverage curve, or its error) and
 ``OUT/coverage_vs_distance.png`` (coverage against distance travelled: the mean over the starts
-of each strategy, each run's curve held at its last value once it has stopped).
+of each strategy, each run's curve held at its last value once it has stopped). Exit code 0;
+1 when a run failed (the others are still reported); 2 on bad input. The progress bar is tqdm's
+when tqdm is installed, else a counter on stderr.
 """
 
 from __future__ import annotations

@@ -6,11 +6,12 @@ does: both scans at each arrival, a decision step, the path followed with noisy 
 every simulator step is recorded as the fake robot would publish it:
 
 - ``/scan_front``, ``/scan_rear`` (``sensor_msgs/LaserScan``, frames ``laser_front`` /
-  ``laser_rear``) at ``--scan-rate`` each; the rear scanner fires half a period after the front
-  one, as two unsynchronised scanners do;
-- ``/odom`` (``nav_msgs/Odometry``, the simulator's noisy odometry) and ``/ground_truth``
-  (``nav_msgs/Odometry`` in the frame ``map`` = the world) at every simulator step (1 / sim.dt);
-- ``/cmd_vel`` (``geometry_msgs/Twist``) at every simulator step.
+  ``laser_rear``) at ``--scan-rate`` each (default 5 Hz, half the fake robot's 10 Hz, to keep the
+  bag under 5 MB); the rear scanner fires one simulator step after the front one, as two
+  unsynchronised scanners do;
+- ``/odom`` (``nav_msgs/Odometry``, the simulator's noisy odometry), ``/ground_truth``
+  (``nav_msgs/Odometry`` in the frame ``map`` = the world) and ``/cmd_vel``
+  (``geometry_msgs/Twist``, the last command) at ``--odom-rate`` (default 10 Hz).
 
 Regenerate ``bags/small_room`` (see ``bags/README.md``)::
 
@@ -49,13 +50,17 @@ DEFAULT_START_TIME = 1_700_000_000.0  # [s] stamps start here, as on a robot's c
 class _Recorder:
     """Writes the simulator's state after every step (the fake robot's publications)."""
 
-    def __init__(self, writer: bags.BagWriter, sim: Simulator, scan_rate: float, t0: float):
+    def __init__(
+        self, writer: bags.BagWriter, sim: Simulator, scan_rate: float, odom_rate: float, t0: float
+    ) -> None:
         self.writer = writer
         self.sim = sim
         self.t0 = t0
         self.period = 1.0 / scan_rate
+        self.odom_period = 1.0 / odom_rate
         self.next_front = 0.0
-        self.next_rear = 0.5 * self.period
+        self.next_rear = sim.config.sim.dt  # one simulator step after the front scanner
+        self.next_odom = 0.0
         self.eps = 1e-6
 
     def _scan(self, which: str, topic: str, frame: str, t_ns: int) -> None:
@@ -77,13 +82,13 @@ class _Recorder:
         sim = self.sim
         t_ns = bags.seconds_to_ns(self.t0 + sim.time)
         v, w = sim.velocity
-        self.writer.write('/cmd_vel', t_ns, bags.twist(v_cmd, w_cmd))
-        self.writer.write('/odom', t_ns, bags.odometry(t_ns, sim.odom_pose, linear=v, angular=w))
-        self.writer.write(
-            '/ground_truth',
-            t_ns,
-            bags.odometry(t_ns, sim.true_pose, frame_id='map', linear=v, angular=w),
-        )
+        if sim.time + self.eps >= self.next_odom:
+            self.next_odom += self.odom_period
+            self.writer.write('/cmd_vel', t_ns, bags.twist(v_cmd, w_cmd))
+            odom = bags.odometry(t_ns, sim.odom_pose, linear=v, angular=w)
+            self.writer.write('/odom', t_ns, odom)
+            truth = bags.odometry(t_ns, sim.true_pose, frame_id='map', linear=v, angular=w)
+            self.writer.write('/ground_truth', t_ns, truth)
         if sim.time + self.eps >= self.next_front:
             self._scan('front', '/scan_front', 'laser_front', t_ns)
             self.next_front += self.period
@@ -98,7 +103,8 @@ def make_bag(
     map_name: str = 'small_room',
     start_index: int = 0,
     seed: int = 0,
-    scan_rate: float = 10.0,
+    scan_rate: float = 5.0,
+    odom_rate: float = 10.0,
     config: ExplorerConfig | None = None,
     start_time: float = DEFAULT_START_TIME,
     overwrite: bool = False,
@@ -115,7 +121,7 @@ def make_bag(
     steps = movements = 0
     decision = None
     with bags.BagWriter(out, TOPICS) as writer:
-        recorder = _Recorder(writer, sim, scan_rate, start_time)
+        recorder = _Recorder(writer, sim, scan_rate, odom_rate, start_time)
         plain_step = sim.step
 
         def recorded_step(v: float, w: float) -> bool:
@@ -154,7 +160,7 @@ def make_bag(
         'size_bytes': size,
         'size_mb': round(size / 1e6, 3),
         'scan_rate_hz': scan_rate,
-        'odom_rate_hz': 1.0 / cfg.sim.dt,
+        'odom_rate_hz': odom_rate,
         'noise': bool(cfg.sim.odometry_noise),
         'note': 'recorded from sim/world.py in-process, not over DDS from the fake_robot node',
     }
@@ -167,13 +173,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--map', default='small_room', help='bundled map name or map YAML')
     p.add_argument('--start-index', type=int, default=0)
     p.add_argument('--seed', type=int, default=0)
-    p.add_argument('--scan-rate', type=float, default=10.0, help='[Hz] per scanner')
+    p.add_argument('--scan-rate', type=float, default=5.0, help='[Hz] per scanner')
+    p.add_argument('--odom-rate', type=float, default=10.0, help='[Hz] odom, truth, cmd_vel')
     p.add_argument('--params', type=Path, default=None)
     p.add_argument('--overwrite', action='store_true', help='replace an existing bag')
     args = p.parse_args(argv)
-    if not (math.isfinite(args.scan_rate) and args.scan_rate > 0.0):
-        print(f'make_regression_bag: error: --scan-rate must be > 0, got {args.scan_rate}')
-        return 1
+    for name, rate in (('--scan-rate', args.scan_rate), ('--odom-rate', args.odom_rate)):
+        if not (math.isfinite(rate) and rate > 0.0):
+            print(f'make_regression_bag: error: {name} must be > 0, got {rate}', file=sys.stderr)
+            return 1
     try:
         cfg = ExplorerConfig.from_yaml(args.params) if args.params else ExplorerConfig()
         summary = make_bag(
@@ -182,6 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             start_index=args.start_index,
             seed=args.seed,
             scan_rate=args.scan_rate,
+            odom_rate=args.odom_rate,
             config=cfg,
             overwrite=args.overwrite,
         )

@@ -56,7 +56,7 @@ def test_reaches_end_of_l_path_and_tracks_it() -> None:
     poses, cmds, done = run(f, [0.0, 0.0, 0.0])
     assert done
     assert np.hypot(*(poses[-1, :2] - [4.0, 3.0])) < 0.15
-    assert distance_to_polyline(poses[:, :2], path).max() < 0.08  # corner cut
+    assert distance_to_polyline(poses[:, :2], path).max() < 0.07  # corner cut
     assert cmds[:, 0].max() == pytest.approx(robot.max_linear_speed)
     # ramped to a stop: the last commands are slow
     assert np.all(np.abs(cmds[-3:, 0]) < 0.1)
@@ -111,26 +111,44 @@ def test_bad_paths_and_parameters() -> None:
     assert PathFollower(RobotConfig()).command(np.zeros(3), DT) == (0.0, 0.0, True)
 
 
-def test_progress_is_monotone_on_a_u_turn_path() -> None:
-    # the return leg passes 0.6 m from the outbound leg: the tracker must not jump back
+def test_u_turn_path_is_not_short_cut() -> None:
+    # the return leg passes 0.6 m from the outbound leg: the robot must still drive out to x = 3
     f = PathFollower(RobotConfig(), 0.15)
-    f.set_path(np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 0.6], [0.0, 0.6]]))
+    path = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 0.6], [0.0, 0.6]])
+    f.set_path(path)
     x, y, th = 0.0, 0.0, 0.0
-    progress = []
+    progress, xs = [], []
     for _ in range(3000):
         v, w, done = f.command(np.array([x, y, th]), DT)
         if done:
             break
         x, y, th = x + v * DT * math.cos(th), y + v * DT * math.sin(th), th + w * DT
         progress.append(f.progress)
+        xs.append(x)
     assert done
-    assert np.all(np.diff(progress) >= -1e-9)
+    assert np.all(np.diff(progress) >= 0.0)
+    assert max(xs) > 2.85
     assert np.hypot(x, y - 0.6) < 0.15
 
 
-@settings(max_examples=25, deadline=None)
+def test_hairpin_and_zigzag_paths_end() -> None:
+    # paths that double back or zig-zag inside the lookahead circle (found by hypothesis)
+    for pts, heading in (
+        ([[0.0, 0.0], [0.0, 1.0], [0.0, 0.0], [1.0, 0.0]], 0.0),
+        ([[0.0, 0.0], [-0.5, 0.0], [0.0, 0.0], [0.0, 1.0]], 2.5),
+        ([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0]], 0.0),
+        ([[0.0, 0.0], [0.0, 0.4375], [0.25, 0.0], [-1.0, 0.0]], 0.0),
+    ):
+        f = PathFollower(RobotConfig(), 0.15)
+        f.set_path(np.array(pts))
+        poses, _, done = run(f, [0.0, 0.0, heading])
+        assert done, pts
+        assert np.hypot(*(poses[-1, :2] - pts[-1])) < 0.2
+
+
+@settings(max_examples=40, deadline=None)
 @given(
-    st.lists(st.tuples(st.floats(-4, 4), st.floats(-4, 4)), min_size=1, max_size=4),
+    st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=1, max_size=6),
     st.floats(-math.pi, math.pi),
 )
 def test_reaches_any_polyline_end(points: list[tuple[float, float]], heading: float) -> None:

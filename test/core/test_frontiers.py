@@ -327,22 +327,33 @@ def test_find_frontier_groups_applies_the_two_map_rule():
 
 
 def test_representative_is_not_picked_behind_a_thin_wall():
-    # A shallow strip (rows 31..34) north of a 1-cell wall (row 30); the robot's room lies south
+    # A shallow strip (rows 31..36) north of a 1-cell wall (row 30); the robot's room lies south
     # of the wall and reaches the strip through a doorway far east. The ideal standoff point of
-    # the strip's frontier (row 34) lies south of the wall, traversable and in the component,
+    # the strip's frontier (row 36) lies south of the wall, traversable and in the component,
     # but the representative must stay on the frontier's side.
     s = np.full((50, 60), UNKNOWN, dtype=np.int8)
-    s[:35, :] = FREE
-    s[35:46, 42:59] = FREE
+    s[:37, :] = FREE
+    s[37:46, 42:59] = FREE
     s[0, :] = OCCUPIED
     s[:46, 0] = OCCUPIED
     s[:46, 59] = OCCUPIED
     s[30, :45] = OCCUPIED
-    s[35:46, 41] = OCCUPIED
+    s[37:46, 41] = OCCUPIED
     robot = (15, 20)
     groups, _, trav, _, _ = segment(s, robot, radius=0.1)
-    strip = [g for g in groups if (34, 20) in cells_set(g.cells)]
+    strip = [g for g in groups if (36, 20) in cells_set(g.cells)]
     assert len(strip) == 1
     r, c = strip[0].representative_cell
-    assert 30 < r <= 34
+    assert 30 < r <= 36  # without the free-space link it would be south of the wall
     assert_representatives_ok(groups, trav, robot)
+
+
+def test_frontier_all_around_the_robot_is_one_group():
+    rr, cc = np.mgrid[0:41, 0:41]
+    s = np.where(np.hypot(rr - 20, cc - 20) <= 15, FREE, UNKNOWN).astype(np.int8)
+    groups, stats, trav, _, front = segment(s, (20, 20), radius=0.1)
+    assert stats.occupied_bins == 72  # every 5 deg bin
+    assert len(groups) == 1 and groups[0].size == int(front.sum())
+    first, last = groups[0].bearing_range
+    assert np.mod(last - first, 2 * math.pi) > math.radians(350)
+    assert_representatives_ok(groups, trav, (20, 20))

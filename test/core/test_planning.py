@@ -141,7 +141,7 @@ def test_no_corner_cutting():
 def test_blocked_gives_not_found_without_exception():
     mask = np.ones((10, 10), dtype=bool)
     mask[:, 5] = False
-    for budget in (0, 3000):
+    for budget in (0, 3000, None):
         r = astar(mask, (2, 1), (7, 8), resolution=0.05, max_expansions=budget)
         assert not r.found
         assert r.cells.shape == (0, 2)
@@ -189,7 +189,7 @@ def test_outside_grid_raises():
 def test_dijkstra_fallback_matches_astar_around_a_wall():
     mask = np.ones((40, 40), dtype=bool)
     mask[5:35, 20] = False
-    a = astar(mask, (20, 2), (20, 38), resolution=0.05)
+    a = astar(mask, (20, 2), (20, 38), resolution=0.05, max_expansions=10**6)
     d = astar(mask, (20, 2), (20, 38), resolution=0.05, max_expansions=10)
     assert a.method == 'astar' and d.method == 'dijkstra'
     assert a.length_cells == pytest.approx(d.length_cells)
@@ -271,3 +271,23 @@ def test_snap_radius_is_euclidean():
     assert snap_to_traversable(mask, (3, 3), 3) == (5, 5)  # 2.83 cells away
     assert snap_to_traversable(mask, (3, 3), 2.5) is None  # inside the square, not the disc
     assert snap_to_traversable(mask, (5, 5), 0) == (5, 5)
+
+
+def test_clearance_cost_keeps_the_path_off_a_wall():
+    # A 3 m x 1 m corridor (0.05 m cells) with a wall along its lower side: the shortest path
+    # between two cells near the wall hugs it, the costed path moves to the middle.
+    from frontier_tree_explorer.core.planning import clearance_cost
+
+    states = np.zeros((20, 60), dtype=np.int8)
+    states[0, :] = 1
+    traversable, clearance = inflate_with_clearance(states, 0.05, 0.2)
+    start, goal = (5, 2), (5, 57)
+    plain = astar(traversable, start, goal, resolution=0.05)
+    cost = clearance_cost(clearance, 0.2, 0.6)
+    costed = astar(traversable, start, goal, resolution=0.05, cell_cost=cost)
+    assert plain.found and costed.found
+    assert plain.cells[:, 0].max() == 5
+    assert costed.cells[:, 0].max() >= 11
+    # lengths stay geometric: the costed path is longer, but not by the cost factor
+    assert plain.length_cells < costed.length_cells < 1.5 * plain.length_cells
+    assert cost.min() == 1.0 and cost.max() == 5.0

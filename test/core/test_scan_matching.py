@@ -209,7 +209,8 @@ def _angle_error(a: float, b: float) -> float:
 def test_match_recovers_known_transform(dx, dy, heading0, heading1, seed):
     rng = np.random.default_rng(seed)
     segs = room_segments()
-    p0 = np.array([3.0 + rng.uniform(-1, 1), 2.0 + rng.uniform(-0.5, 0.5), heading0])
+    # Both poses stay in the open part of the room (x in 3.7..6.3 m, right of the inner wall).
+    p0 = np.array([5.0 + rng.uniform(-0.8, 0.8), 2.0 + rng.uniform(-1.0, 1.0), heading0])
     p1 = np.array([p0[0] + dx, p0[1] + dy, heading1])
     ref = raycast(segs, p0, noise=0.005, rng=rng)
     cur = raycast(segs, p1, noise=0.005, rng=rng)
@@ -275,7 +276,8 @@ def test_real_consecutive_pairs_agree_with_poses(path, gap):
     for i in np.linspace(0, len(lasers) - gap - 1, 25).astype(int):
         a, b = lasers[i], lasers[i + gap]
         truth = relative(a.laser_pose, b.laser_pose)
-        res = match_scans(a.points(), b.points(), truth)
+        # 40 m: below ACES's 50 m no-return value (FR079's 81.9 m is above its 80.99 m max).
+        res = match_scans(a.points(40.0), b.points(40.0), truth)
         errs.append([np.hypot(*(res.transform[:2] - truth[:2])),
                      _angle_error(res.transform[2], truth[2])])
     errs = np.array(errs)

@@ -1,7 +1,7 @@
 """Message conversions: duck-typed readers (rosbags-like objects) and ROS message writers."""
 
 import math
-from types import SimpleNamespace as NS
+from types import SimpleNamespace as Msg
 
 import numpy as np
 import pytest
@@ -14,7 +14,7 @@ from frontier_tree_explorer.ros import conversions as cv
 
 
 def _stamp(sec, nanosec):
-    return NS(sec=sec, nanosec=nanosec)
+    return Msg(sec=sec, nanosec=nanosec)
 
 
 @given(st.floats(-math.pi + 1e-9, math.pi))
@@ -22,16 +22,16 @@ def test_yaw_quaternion_round_trip(yaw):
     x, y, z, w = cv.quaternion_from_yaw(yaw)
     assert x == 0.0 and y == 0.0
     assert math.isclose(x * x + y * y + z * z + w * w, 1.0, rel_tol=1e-12)
-    back = cv.yaw_from_quaternion(NS(x=x, y=y, z=z, w=w))
+    back = cv.yaw_from_quaternion(Msg(x=x, y=y, z=z, w=w))
     assert math.isclose(math.remainder(back - yaw, 2 * math.pi), 0.0, abs_tol=1e-9)
 
 
 def test_odometry_reader_accepts_a_rosbags_like_object():
     # 90 degrees about z: (0, 0, sin 45, cos 45)
-    q = NS(x=0.0, y=0.0, z=math.sqrt(0.5), w=math.sqrt(0.5))
-    msg = NS(
-        header=NS(stamp=_stamp(12, 500_000_000), frame_id='odom'),
-        pose=NS(pose=NS(position=NS(x=1.5, y=-2.0, z=0.0), orientation=q)),
+    q = Msg(x=0.0, y=0.0, z=math.sqrt(0.5), w=math.sqrt(0.5))
+    msg = Msg(
+        header=Msg(stamp=_stamp(12, 500_000_000), frame_id='odom'),
+        pose=Msg(pose=Msg(position=Msg(x=1.5, y=-2.0, z=0.0), orientation=q)),
     )
     t, pose = cv.odometry_from_message(msg)
     assert t == pytest.approx(12.5)
@@ -39,8 +39,8 @@ def test_odometry_reader_accepts_a_rosbags_like_object():
 
 
 def test_scan_reader_accepts_a_rosbags_like_object():
-    msg = NS(
-        header=NS(stamp=_stamp(3, 250_000_000)),
+    msg = Msg(
+        header=Msg(stamp=_stamp(3, 250_000_000)),
         angle_min=-1.0, angle_max=1.0, angle_increment=1.0,
         range_min=0.1, range_max=5.0, ranges=np.array([1.0, 2.0, 3.0], dtype=np.float32),
     )
@@ -51,9 +51,9 @@ def test_scan_reader_accepts_a_rosbags_like_object():
 
 
 def test_twist_reader_reads_both_kinds():
-    twist = NS(linear=NS(x=0.3, y=0.0, z=0.0), angular=NS(x=0.0, y=0.0, z=-0.2))
+    twist = Msg(linear=Msg(x=0.3, y=0.0, z=0.0), angular=Msg(x=0.0, y=0.0, z=-0.2))
     assert cv.twist_from_message(twist) == (0.3, -0.2)
-    assert cv.twist_from_message(NS(header=None, twist=twist)) == (0.3, -0.2)
+    assert cv.twist_from_message(Msg(header=None, twist=twist)) == (0.3, -0.2)
 
 
 def test_occupancy_values_hand_computed():
@@ -65,7 +65,7 @@ def test_occupancy_values_hand_computed():
 
 def test_occupancy_values_fallback_without_grid_method():
     lo = np.array([[0.0, math.log(3.0)]], dtype=np.float32)
-    plain = NS(log_odds=lo, occupancy_probability=lambda: 1 / (1 + np.exp(-lo.astype(float))))
+    plain = Msg(log_odds=lo, occupancy_probability=lambda: 1 / (1 + np.exp(-lo.astype(float))))
     assert cv.occupancy_values(plain).tolist() == [[-1, 75]]
 
 

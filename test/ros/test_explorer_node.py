@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import Twist, TwistStamped
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -22,7 +22,7 @@ from frontier_tree_explorer.core.grid import LocalGrid
 from frontier_tree_explorer.core.scan import ScanData
 from frontier_tree_explorer.core.tree import FrontierTree
 from frontier_tree_explorer.ros import conversions as cv
-from frontier_tree_explorer.ros.explorer_node import ExplorerNode
+from frontier_tree_explorer.ros.explorer_node import ExplorerNode, obstacle_on_path
 
 MAX_SPIN_S = 15.0  # bound on waiting for an event (not a timing assertion)
 
@@ -82,12 +82,15 @@ class Robot:
         self.publish_front = True
         self.publish_rear = True
         self.front_ranges = np.full(100, math.inf)
+        self.pose = [0.0, 0.0, 0.0]
+        self.goals = []
+        self.node.create_subscription(PoseStamped, 'goal_pose', self.goals.append, 10)
         self.node.create_timer(0.02, self.tick)
 
     def tick(self):
         t = self.node.get_clock().now().nanoseconds * 1e-9
         self.odom.publish(cv.odometry_message(
-            [0.0, 0.0, 0.0], 0.0, 0.0, frame_id='odom', child_frame_id='base_link', stamp=t
+            self.pose, 0.0, 0.0, frame_id='odom', child_frame_id='base_link', stamp=t
         ))
         if self.publish_front:
             self.front.publish(_scan_msg(t, self.front_ranges))
@@ -109,11 +112,16 @@ def _linear(msg):
 @pytest.fixture
 def setup(ctx, request):
     cmd_type_name = getattr(request, 'param', 'twist')
+    goals_only = cmd_type_name == 'goals_only'
+    cmd_type_name = 'twist' if goals_only else cmd_type_name
     cmd_type = TwistStamped if cmd_type_name == 'twist_stamped' else Twist
     node = ExplorerNode(
         context=ctx,
         explorer_factory=StandInExplorer,
-        parameter_overrides=[Parameter('node.cmd_vel_type', value=cmd_type_name)],
+        parameter_overrides=[
+            Parameter('node.cmd_vel_type', value=cmd_type_name),
+            Parameter('node.goals_only', value=goals_only),
+        ],
     )
     robot = Robot(ctx, cmd_type)
     ex = SingleThreadedExecutor(context=ctx)
@@ -150,6 +158,18 @@ def test_drives_with_the_configured_command_type(setup):
     assert obs.free_endpoints.shape[0] == 200  # only max-range ends from both scanners
     if cmd_type is TwistStamped:
         assert robot.cmds[-1].header.frame_id == 'base_link'
+
+
+@pytest.mark.parametrize('setup', ['goals_only'], indirect=True)
+def test_goals_only_publishes_the_goal_and_waits_for_arrival(setup):
+    node, robot, ex, _ = setup
+    assert _spin_until(ex, lambda: node.state == 'waiting_goal' and robot.goals)
+    goal = robot.goals[-1]
+    assert (goal.pose.position.x, goal.header.frame_id) == (5.0, 'odom')
+    assert all(_linear(m) == 0.0 for m in robot.cmds)  # it never drives itself
+    robot.pose = [4.9, 0.05, 0.0]  # Nav2 (here: the test) brings the robot there
+    assert _spin_until(ex, lambda: node.explorer.steps == 2)
+    assert node.explorer.observations[1].odom_pose[:2] == pytest.approx([4.9, 0.05])
 
 
 def test_watchdog_stale_scans_give_zero_velocity(setup):
@@ -202,25 +222,26 @@ def test_collision_guard_stops_for_a_wall_ahead_and_reports_unreachable(setup):
     assert _spin_until(ex, lambda: node.explorer.unreachable == 1)
 
 
-def test_obstacle_ahead_geometry(setup):
-    node, _, _, _ = setup
-    r = node.config.robot.radius * 0.75  # the guard's disc (0.2 m)
+def test_obstacle_on_path_geometry():
+    # a straight path along x from the origin; the robot at the origin facing +x
+    path = np.array([[0.0, 0.0], [5.0, 0.0]])
+    pose = np.zeros(3)
 
-    def scan_with_point(x, y):
-        # one beam of the front scanner (mount x = 0.13) hitting (x, y) in the robot frame
-        dx, dy = x - 0.13, y
-        return ScanData(math.atan2(dy, dx), 0.01, 0.02, 8.0, np.array([math.hypot(dx, dy)]), 0.0)
+    def hit(x, y, progress=0.0, length=0.42, half=0.2, at=pose, on=path):
+        return obstacle_on_path(np.array([[x, y]]), np.asarray(at, float), on, progress,
+                                length, half)
 
-    for (x, y), straight in [((0.5, 0.0), True), ((0.6, 0.15), True), ((0.5, 0.5), False),
-                             ((0.9, 0.0), False), ((-0.3, 0.0), False)]:
-        node._scans['front'] = scan_with_point(x, y)
-        assert node.obstacle_ahead(0.3, 0.0, ['front']) is straight, (x, y)
-    # turning left on a 0.5 m radius: a point on that circle ahead-left is hit, straight ahead
-    # at 0.62 m is not (the arc ends at (0.5 sin 0.7, 0.5 (1 - cos 0.7)) = (0.32, 0.12))
-    node._scans['front'] = scan_with_point(0.33, 0.14)
-    assert node.obstacle_ahead(0.3, 0.6, ['front'])
-    node._scans['front'] = scan_with_point(0.62 + r, 0.0)
-    assert not node.obstacle_ahead(0.3, 0.6, ['front'])
-    # the arc stops at the path's end: a wall just beyond the goal is not in the way
-    node._scans['front'] = scan_with_point(0.5, 0.0)
-    assert not node.obstacle_ahead(0.3, 0.0, ['front'], remaining=0.1)
+    # the corridor: the centre line from x = 0 to 0.42, 0.2 m on either side (so it reaches
+    # 0.62 m ahead: a robot of radius 0.27 plus 0.35 m)
+    assert hit(0.3, 0.0) and hit(0.3, 0.19) and hit(0.6, 0.0)
+    assert not hit(0.3, 0.21)  # beside the corridor
+    assert not hit(0.63, 0.0)  # beyond it
+    assert not hit(-0.1, 0.0)  # behind the robot
+    assert hit(1.5, 0.0, progress=1.2)  # the corridor starts where the robot is on the path
+    assert not hit(0.5, 0.0, on=np.array([[0.0, 0.0], [0.2, 0.0]]))  # the path ends first
+    # the path turns left by 90 degrees at x = 0.2: a point straight ahead is off the corridor
+    bend = np.array([[0.0, 0.0], [0.2, 0.0], [0.2, 2.0]])
+    assert not hit(0.45, 0.0, on=bend)  # 0.25 m from the corner (0.2, 0)
+    assert hit(0.3, 0.2, on=bend)  # by the second leg, 0.4 m along the path
+    # robot 0.1 m off the path: the connector to the path counts too
+    assert hit(0.05, 0.05, at=[0.0, -0.1, math.pi / 2])  # ahead of a robot facing +y

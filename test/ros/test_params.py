@@ -1,12 +1,14 @@
 """The node parameters mirror the core schema; bad values are refused at start and at run time."""
 
 import math
+from pathlib import Path
 
 import pytest
+import yaml
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from frontier_tree_explorer.core.config import ExplorerConfig
+from frontier_tree_explorer.core.config import ExplorerConfig, flat_fields, parameters_from_yaml
 from frontier_tree_explorer.core.errors import ConfigError
 from frontier_tree_explorer.ros.params import (
     add_validation_callback,
@@ -119,3 +121,41 @@ def test_config_with_changes_ignores_names_outside_the_schema():
     assert changed.grid.margin == 2.0
     with pytest.raises(ConfigError, match=r'grid\.margin'):
         config_with_changes(cfg, [Parameter('grid.margin', value=0.0)])
+
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / 'config'
+
+
+def test_default_yaml_lists_every_explorer_parameter_with_the_core_default():
+    data = yaml.safe_load((CONFIG_DIR / 'default.yaml').read_text())
+    listed = parameters_from_yaml(data, 'explorer')
+    expected = {k: v for k, v in ExplorerConfig().to_flat().items() if not k.startswith('sim.')}
+    assert sorted(listed) == sorted(expected)
+    for name, value in expected.items():
+        assert listed[name] == pytest.approx(value) if isinstance(value, float | list) else (
+            listed[name] == value
+        ), name
+
+
+@pytest.mark.parametrize('name', ['default.yaml', 'p3dx.yaml', 'sim.yaml'])
+def test_config_files_are_valid_for_the_nodes_that_read_them(ctx, name):
+    path = str(CONFIG_DIR / name)
+    data = yaml.safe_load(Path(path).read_text())
+    for node_name in ('explorer', 'fake_robot'):
+        if node_name in data:
+            flat = parameters_from_yaml(data, node_name)
+            schema = {k: v for k, v in flat.items() if k in flat_fields()}
+            ExplorerConfig.from_flat(schema)  # raises ConfigError naming a bad value
+
+
+def test_p3dx_yaml_is_the_two_urg_04lx_robot():
+    cfg = ExplorerConfig.from_flat({
+        k: v
+        for k, v in parameters_from_yaml(
+            yaml.safe_load((CONFIG_DIR / 'p3dx.yaml').read_text()), 'explorer'
+        ).items()
+    })
+    assert cfg.scan.max_range == pytest.approx(5.6)
+    assert cfg.scan.rear_mount[2] == pytest.approx(math.pi)
+    assert cfg.scan.front_mount[0] > 0 > cfg.scan.rear_mount[0]
+    assert cfg.node.cmd_vel_type == 'twist_stamped'

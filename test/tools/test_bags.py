@@ -241,3 +241,67 @@ def test_message_builders() -> None:
     assert ps.pose.orientation.z == pytest.approx(math.sqrt(0.5))
     assert bags.ns_to_time(-1) == (-1, 999_999_999)
     assert bags.seconds_to_ns(1.25) == 1_250_000_000
+
+
+def test_recorder_node_writes_what_it_hears(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # headless: a private Context on a domain of our own, loopback discovery only
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(101 + os.getpid() % 100))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rclpy = pytest.importorskip('rclpy')
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings('ignore', message=r"module 'sre_", category=DeprecationWarning)
+        import rosidl_generator_py  # noqa: F401
+        import rosidl_generator_py.generate_py_impl  # noqa: F401
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import LaserScan
+
+    from frontier_tree_explorer.tools.bag_record import Recorder
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        topics = {'scan_front': bags.SCAN_TYPE, 'odom': bags.ODOM_TYPE}
+        rec = Recorder(context, tmp_path / 'rec', topics, scan_topics=['scan_front'])
+        talker = rclpy.create_node('talker', context=context)
+        scan_pub = talker.create_publisher(LaserScan, 'scan_front', qos_profile_sensor_data)
+        odom_pub = talker.create_publisher(Odometry, 'odom', 50)
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(rec.node)
+        ex.add_node(talker)
+        sent = 0
+        for _ in range(400):  # at most ~20 s; ends as soon as 5 of each have arrived
+            if min(rec.counts.values()) >= 5:
+                break
+            scan = LaserScan()
+            scan.header.frame_id = 'laser_front'
+            scan.header.stamp.sec = 100 + sent
+            scan.angle_min, scan.angle_increment, scan.range_max = -1.0, 0.5, 8.0
+            scan.ranges = [1.0, 2.0, 3.0, 4.0, 5.0]
+            odom = Odometry()
+            odom.pose.pose.position.x = float(sent)
+            odom.pose.pose.orientation.w = 1.0
+            scan_pub.publish(scan)
+            odom_pub.publish(odom)
+            sent += 1
+            ex.spin_once(timeout_sec=0.05)
+        ex.shutdown(timeout_sec=0.5)
+        talker.destroy_node()
+        rec.close()
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert min(rec.counts.values()) >= 5
+    with bags.BagReader(tmp_path / 'rec') as bag:
+        assert bag.topics == {'/scan_front': bags.SCAN_TYPE, '/odom': bags.ODOM_TYPE}
+        msgs = list(bag.messages(['/scan_front', '/odom']))
+    scans = [m.msg for m in msgs if m.topic == '/scan_front']
+    assert len(scans) == rec.counts['/scan_front']
+    assert list(scans[0].ranges) == [1.0, 2.0, 3.0, 4.0, 5.0]
+    assert scans[0].header.frame_id == 'laser_front'
+    xs = [bags.odometry_pose(m.msg)[0] for m in msgs if m.topic == '/odom']
+    assert xs == sorted(xs) and xs[-1] >= 4.0

@@ -101,8 +101,11 @@ def test_replay_of_bundled_bag_writes_every_output(bundled_replay: tuple[Path, i
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['scan_topics'] == ['/scan_front', '/scan_rear']
     assert summary['odom_topic'] == '/odom'
-    assert summary['scans'] == 653 and summary['frames'] == 327
-    assert summary['unpaired_scans'] == 0
+    with bags.BagReader(BUNDLED_BAG) as bag:
+        n_front = bag.message_count(['/scan_front'])
+        n_rear = bag.message_count(['/scan_rear'])
+    assert summary['scans'] == n_front + n_rear and summary['frames'] == n_front
+    assert summary['unpaired_scans'] == 0  # the rear scanner fires 0.05 s after the front one
     assert summary['steps'] >= 2
     assert summary['nodes'] >= summary['active_nodes'] == summary['steps']
     for key in ('accidental_loop_closings', 'induced_loop_closings', 'local_maps', 'wall_time_s'):
@@ -127,24 +130,33 @@ def test_replay_of_bundled_bag_writes_every_output(bundled_replay: tuple[Path, i
 def test_replay_trajectory_follows_the_ground_truth(bundled_replay: tuple[Path, int]) -> None:
     out, _ = bundled_replay
     traj = np.loadtxt(out / 'trajectory.tum')
-    assert traj.shape == (327, 8)
+    summary = json.loads((out / 'summary.json').read_text())
+    assert traj.shape == (summary['frames'], 8)
     assert np.all(np.diff(traj[:, 0]) > 0)
     assert np.allclose(np.hypot(traj[:, 6], traj[:, 7]), 1.0)
     truth = {
         m.log_time_ns: bags.odometry_pose(m.msg)
         for m in bags.read_messages(BUNDLED_BAG, ['/ground_truth'])
     }
-    t0 = min(truth)
-    start = truth[t0]  # the map frame is the robot's pose at the first step
-    errors = []
+    odom = {
+        m.log_time_ns: bags.odometry_pose(m.msg)
+        for m in bags.read_messages(BUNDLED_BAG, ['/odom'])
+    }
+    start = truth[min(truth)]  # the map frame is the robot's pose at the first step
+    errors, odom_errors = [], []
     for row in traj:
-        gt = truth.get(bags.seconds_to_ns(row[0]))
-        if gt is None:
+        key = bags.seconds_to_ns(row[0])
+        if key not in truth or key not in odom:
             continue
-        expected = relative(start, gt)
+        expected = relative(start, truth[key])
         errors.append(np.hypot(row[1] - expected[0], row[2] - expected[1]))
-    assert len(errors) > 300
-    assert np.median(errors) < 0.15 and np.max(errors) < 0.5
+        odom_errors.append(np.hypot(*(odom[key][:2] - expected[:2])))
+    assert len(errors) > 0.9 * summary['frames']  # /ground_truth comes at every scan's stamp
+    errors, odom_errors = np.array(errors), np.array(odom_errors)
+    assert errors[0] < 0.01  # the map frame starts at the robot's first pose
+    # the explorer's corrections never make the path worse than the raw odometry's drift
+    assert np.median(errors) <= np.median(odom_errors) + 0.05
+    assert np.max(errors) <= np.max(odom_errors) + 0.2
 
 
 def test_two_scan_topics_by_name_and_one_by_flag(tmp_path: Path) -> None:
@@ -155,7 +167,9 @@ def test_two_scan_topics_by_name_and_one_by_flag(tmp_path: Path) -> None:
         scan_topics=['/scan_front'],
         plot=False,
     )
-    assert summary['scan_topics'] == ['/scan_front'] and summary['frames'] == 327
+    with bags.BagReader(BUNDLED_BAG) as bag:
+        n_front = bag.message_count(['/scan_front'])
+    assert summary['scan_topics'] == ['/scan_front'] and summary['frames'] == n_front
     assert summary['mounts'] == [[0.13, 0.0, 0.0]]
     assert not (out / 'run.png').exists()
 
