@@ -39,6 +39,9 @@ explorer:
     loop_closing.max_candidate_distance: 4.0    # [m]
     loop_closing.max_translation_correction: 1.5   # reject a match this far from the estimate [m]
     loop_closing.max_rotation_correction: 0.5      # ... this far off in heading [rad]
+    loop_closing.min_tracking_ratio: 0.75          # localization while moving: Cor above this
+    loop_closing.max_tracking_translation: 0.5     # [m]
+    loop_closing.max_tracking_rotation: 0.2        # [rad]
     # explored-known test (eq. 5)
     known.entropy_window: 7           # [cells], odd
     known.entropy_limit: 5.0          # [nats]

@@ -41,7 +41,7 @@ class ScanConfig:
     front_mount: list[float] = dataclasses.field(default_factory=lambda: [0.13, 0.0, 0.0])
     rear_mount: list[float] = dataclasses.field(default_factory=lambda: [-0.13, 0.0, math.pi])
     max_range: float = 8.0  # readings beyond this are not points [m]
-    clear_out_of_range: bool = False  # an out-of-range reading clears free space to max_range
+    clear_out_of_range: bool = True  # a reading with no return clears free space to max_range
 
 
 @dataclasses.dataclass
@@ -81,7 +81,7 @@ class LoopClosingConfig:
     max_candidate_distance: float = 4.0  # skip candidates farther by the tree [m]
     max_translation_correction: float = 1.5  # reject a match this far from the estimate [m]
     max_rotation_correction: float = 0.5  # reject a match this far off in heading [rad]
-    min_tracking_ratio: float = 0.6  # localization while moving accepts Cor above this (eq. 3)
+    min_tracking_ratio: float = 0.75  # localization while moving accepts Cor above this (eq. 3)
     max_tracking_translation: float = 0.5  # ... and no farther than this from odometry [m]
     max_tracking_rotation: float = 0.2  # ... and no more off in heading than this [rad]
 

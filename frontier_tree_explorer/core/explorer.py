@@ -30,6 +30,7 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core import frontiers as fr
 from frontier_tree_explorer.core import planning
@@ -64,6 +65,8 @@ PLAN_WINDOW_MARGIN = 3.0
 PASSIVE_ARRIVAL_DISTANCE = 1.0
 # Paths keep this much more clearance than the inflation where there is room (clearance_cost) [m].
 PATH_COMFORT_CLEARANCE = 0.25
+# Around the robot, a path may use every cell where the robot's body fits (relax_around) [m].
+START_RELAX = 0.6
 
 
 @dataclasses.dataclass
@@ -135,7 +138,8 @@ class Explorer:
         self._plan_points: NDArray[np.float64] | None = None  # (K, 2), current node frame
         self._blocked = False
         self._pose_cache: dict[int, NDArray[np.float64]] | None = None
-        self._traversable_cache: dict[int, tuple[NDArray[np.bool_], NDArray[np.float64]]] = {}
+        self._traversable_cache: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
+        self._occupied_cache: dict[int, NDArray[np.float64]] = {}
         self._strategy = (
             None if self.config.explore.strategy == 'nearest'
             else get_strategy(self.config.explore.strategy)
@@ -296,20 +300,34 @@ class Explorer:
     def _localize(
         self, cloud: NDArray[np.float64], est: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """Match ``cloud`` against the nearest visited node's cloud; the corrected ``est``.
+        """Match ``cloud`` against the current node's local map; the corrected ``est``.
 
         ``est`` and the result are robot poses in the current node's frame (``est`` itself when
-        no match is accepted). No edge is updated: this is localization, not a loop closing.
+        no match is accepted). The reference is the occupied cells of the node's map within
+        sensor range, which after merges holds the walls seen from many nodes: more to match
+        than one node's cloud. No edge is updated: this is localization, not a loop closing.
         """
-        poses = self._poses()
-        here = compose(poses[self._current], est)
-        visited = [n for n, node in self.tree.nodes.items() if node.visited]
-        nearest = min(visited, key=lambda n: float(np.hypot(*(poses[n][:2] - here[:2]))))
-        result = self._match(nearest, cloud, relative(poses[nearest], here), tracking=True)
+        node = self._current
+        rec = self.tree.map_of(node)
+        points = self._occupied_points(rec.id)
+        node_on_map = rec.poses[node]
+        here = compose(node_on_map, est)
+        near = np.hypot(*(points - here[:2]).T) < self.config.scan.max_range + 1.0
+        reference = transform_points(inverse(node_on_map), points[near])
+        result = self._match_points(reference, cloud, est, tracking=True)
         if result is None:
             return est
-        LOG.debug('localized on node %d (ratio %.2f)', nearest, result.matching_ratio)
-        return relative(poses[self._current], compose(poses[nearest], result.transform))
+        LOG.debug('localized on map %d (ratio %.2f)', rec.id, result.matching_ratio)
+        return np.asarray(result.transform, dtype=float)
+
+    def _occupied_points(self, map_id: int) -> NDArray[np.float64]:
+        """The ``(K, 2)`` centres of a map's occupied cells in the map's frame [m] (cached)."""
+        if map_id not in self._occupied_cache:
+            cfg = self.config.grid
+            grid = self.tree.maps[map_id].grid
+            cells = np.argwhere(grid.states(cfg.free_probability, cfg.occupied_probability) == 1)
+            self._occupied_cache[map_id] = grid.cell_to_world(cells)
+        return self._occupied_cache[map_id]
 
     def _visit_new(self, node: int, obs: Observation, cloud: NDArray[np.float64]) -> None:
         cfg = self.config
@@ -384,21 +402,24 @@ class Explorer:
         states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
         merged_states = merged.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
         radius = cfg.robot.radius + cfg.robot.inflation_margin
-        traversable, clearance = planning.inflate_with_clearance(
-            merged_states, grid.resolution, radius
-        )
+        traversable = planning.inflate(merged_states, grid.resolution, radius)
         robot_cell = grid.world_to_cell(np.zeros((1, 2)))[0]
         reach_cells = int(math.ceil(radius / grid.resolution)) + 1
         reachable = fr.reachable_region(traversable, robot_cell, reach_cells)
         confirmed = fr.confirmed_frontiers(
             fr.frontier_cells(states, reachable), fr.frontier_cells(merged_states, reachable)
         )
+        # Representatives keep the robot's clearance from unknown cells too: unknown next to a
+        # frontier is as likely a wall as free space, and a node in it cannot be reached.
+        strict, strict_clearance = planning.inflate_with_clearance(
+            merged_states, grid.resolution, radius, unknown_is_obstacle=True
+        )
         groups = fr.segment_frontiers(
             confirmed, grid, np.zeros(2),
             bin_width_deg=cfg.frontier.bin_width_deg,
             min_group_cells=cfg.frontier.min_group_cells,
             standoff=cfg.frontier.standoff,
-            traversable=traversable, clearance=clearance, states=merged_states,
+            traversable=strict, clearance=strict_clearance, states=merged_states,
         )
         self._mark_known_in(merged, node)
         if not groups:
@@ -497,14 +518,23 @@ class Explorer:
     # ------------------------------------------------------------------ loop closing (§3.2)
 
     def _match(
+        self, node: int, cloud: NDArray[np.float64], guess: NDArray[np.float64]
+    ) -> sm.MatchResult | None:
+        """Loop-closing match of ``cloud`` against ``node``'s stored cloud (see _match_points)."""
+        reference = self.tree.nodes[node].cloud
+        if reference is None:
+            return None
+        return self._match_points(reference, cloud, guess)
+
+    def _match_points(
         self,
-        node: int,
+        reference: NDArray[np.float64],
         cloud: NDArray[np.float64],
         guess: NDArray[np.float64],
         *,
         tracking: bool = False,
     ) -> sm.MatchResult | None:
-        """ICP of ``cloud`` against node's stored cloud; the result if accepted, else None.
+        """ICP of ``cloud`` against ``reference`` from ``guess``; the result if accepted.
 
         Loop closing accepts a matching ratio above ``min_matching_ratio`` within
         ``max_translation_correction`` / ``max_rotation_correction`` of ``guess``; localization
@@ -518,9 +548,6 @@ class Explorer:
         else:
             min_ratio = lc.min_matching_ratio
             max_t, max_r = lc.max_translation_correction, lc.max_rotation_correction
-        reference = self.tree.nodes[node].cloud
-        if reference is None:
-            return None
         try:
             result = sm.match_scans(
                 reference, cloud, guess,
@@ -528,16 +555,24 @@ class Explorer:
                 voxel_pyramid=lc.voxel_pyramid,
             )
         except ScanMatchError as exc:
-            LOG.info('scan matching against node %d failed: %s', node, exc)
+            LOG.info('scan matching failed: %s', exc)
             return None
-        if result.matching_ratio < min_ratio:
+        ratio = result.matching_ratio
+        if tracking:
+            # Against a map, Cor's min(N_i, N_j) may be the map's few points: score instead the
+            # share of the scan's own points that the map explains.
+            moved = transform_points(result.transform, cloud)
+            tree = cKDTree(reference)
+            dist, _ = tree.query(moved, distance_upper_bound=lc.correspondence_distance)
+            ratio = float(np.mean(np.isfinite(dist)))
+        if ratio < min_ratio:
             return None
         # A match far from the odometry estimate is more likely a look-alike place (or the
         # direction histogram's 180 degree ambiguity) than drift: reject it.
         off = relative(guess, result.transform)
         if np.hypot(off[0], off[1]) > max_t or abs(off[2]) > max_r:
-            LOG.info('match against node %d rejected: %.2f m, %.2f rad from the estimate',
-                     node, np.hypot(off[0], off[1]), off[2])
+            LOG.info('match rejected: %.2f m, %.2f rad from the estimate',
+                     np.hypot(off[0], off[1]), off[2])
             return None
         return result
 
@@ -634,6 +669,7 @@ class Explorer:
         )
         for mid in map_ids:
             self._traversable_cache.pop(mid, None)
+            self._occupied_cache.pop(mid, None)
         new_id = self.tree.merge_maps(map_ids, grid, on_map)
         self._mark_known_in(grid, anchor)
         LOG.debug('merged maps %s into map %d (%d nodes)', map_ids, new_id, len(members))
@@ -782,8 +818,9 @@ class Explorer:
         cells = grid.world_to_cell(local)
         if not grid.inside(cells).all():
             return None
-        traversable, cost = self._traversable(map_id)
+        traversable, body, cost = self._traversable(map_id)
         res = grid.resolution
+        traversable = planning.relax_around(traversable, body, cells[0], START_RELAX / res)
         margin = int(PLAN_WINDOW_MARGIN / res)
         lo = np.maximum(cells.min(axis=0) - margin, 0)
         hi = np.minimum(cells.max(axis=0) + margin + 1, traversable.shape)
@@ -802,8 +839,10 @@ class Explorer:
         pts = grid.cell_to_world(result.cells + lo)
         return transform_points(map_in_root, pts), float(result.length_m)
 
-    def _traversable(self, map_id: int) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
-        """The traversable mask and the clearance cost of a map, cached until it changes."""
+    def _traversable(
+        self, map_id: int
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float64]]:
+        """The traversable and body-fits masks and the clearance cost of a map (cached)."""
         if map_id not in self._traversable_cache:
             cfg = self.config
             grid = self.tree.maps[map_id].grid
@@ -812,8 +851,11 @@ class Explorer:
             traversable, clearance = planning.inflate_with_clearance(
                 states, grid.resolution, radius
             )
+            body = traversable | ((states == FREE) & (clearance > cfg.robot.radius))
+            # the cost also keeps paths off unknown space, which may hide a wall
+            clearance = planning.clearance_map(states, grid.resolution, unknown_is_obstacle=True)
             cost = planning.clearance_cost(clearance, radius, radius + PATH_COMFORT_CLEARANCE)
-            self._traversable_cache[map_id] = (traversable, cost)
+            self._traversable_cache[map_id] = (traversable, body, cost)
         return self._traversable_cache[map_id]
 
     def _count_closures(self, kind: str) -> int:
@@ -857,8 +899,13 @@ class _NearestFrontier:
         states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
         radius = cfg.robot.radius + cfg.robot.inflation_margin
         traversable, clearance = planning.inflate_with_clearance(states, grid.resolution, radius)
+        body = (states == FREE) & (clearance > cfg.robot.radius)
+        clearance = planning.clearance_map(states, grid.resolution, unknown_is_obstacle=True)
         cost = planning.clearance_cost(clearance, radius, radius + PATH_COMFORT_CLEARANCE)
         robot_cell = grid.world_to_cell(pose[None, :2])[0]
+        traversable = planning.relax_around(
+            traversable, body, robot_cell, START_RELAX / grid.resolution
+        )
         reach_cells = int(math.ceil(radius / grid.resolution)) + 1
         reachable = fr.reachable_region(traversable, robot_cell, reach_cells)
         mask = fr.frontier_cells(states, reachable)

@@ -9,7 +9,8 @@ path of ``(K, 2)`` waypoints [m] and the robot's pose in the same frame, ``comma
   the first later path point that is ``lookahead`` away (the last waypoint when none is). A
   monotone carrot cannot flicker between legs of a path that bends sharply or doubles back (an
   arc-length carrot or a nearest-point tracker does: both were tried), so the robot always
-  reaches the end of any polyline;
+  reaches the end of any polyline; ``progress`` is the arc length of the path point nearest the
+  robot, searched between the previous one and the carrot (never decreasing);
 - heading error to the carrot above ``rotate_threshold``: rotate in place until it falls below
   ``rotate_exit`` (hysteresis), so a path that starts behind the robot is begun by turning;
 - otherwise pure pursuit: curvature ``kappa = 2 sin(alpha) / L_d`` with ``w = v kappa``, the
@@ -19,8 +20,9 @@ path of ``(K, 2)`` waypoints [m] and the robot's pose in the same frame, ``comma
   at 0.35 m, 0.11 m at 0.5 m; measured at 0.4 m/s), inside the planner's inflation margin
   (``robot.inflation_margin`` 0.08 m);
 - every command is ramped from the previous one within the acceleration limits;
-- within ``goal_tolerance`` of the last waypoint it brakes (ramped) and reports ``done`` once the
-  command has reached zero.
+- within ``goal_tolerance`` of the last waypoint, with the carrot there too, it brakes (ramped)
+  and reports ``done`` once the command has reached zero inside the tolerance (a robot that
+  brakes out of it turns back).
 
 The inner loop uses ``math`` on floats, not numpy: the simulator calls it thousands of times per
 path, where numpy's per-call overhead would dominate.
@@ -68,9 +70,11 @@ class PathFollower:
         self._ys: list[float] = []
         self._cum: list[float] = [0.0]  # arc length at each waypoint [m]
         self._seg = 0  # index of the segment holding the carrot
+        self._carrot_s = 0.0  # arc length of the carrot along the path [m]
+        self._near_seg = 0  # index of the segment holding the nearest point
         self._v = 0.0  # last commanded linear speed [m/s]
         self._w = 0.0  # last commanded angular speed [rad/s]
-        self._progress = 0.0  # arc length of the carrot along the path [m]
+        self._progress = 0.0  # arc length of the path point nearest the robot [m]
         self._rotating = False
         self._arrived = False
         self._done = True
@@ -95,8 +99,8 @@ class PathFollower:
         self._ys = pts[:, 1].tolist()
         seg = np.hypot(*np.diff(pts, axis=0).T) if pts.shape[0] > 1 else np.zeros(0)
         self._cum = np.concatenate([[0.0], np.cumsum(seg)]).tolist()
-        self._seg = 0
-        self._progress = 0.0
+        self._seg = self._near_seg = 0
+        self._carrot_s = self._progress = 0.0
         self._rotating = False
         self._arrived = False
         self._done = False
@@ -115,13 +119,21 @@ class PathFollower:
 
     @property
     def progress(self) -> float:
-        """Arc length [m] of the path up to the carrot (never decreases along one path)."""
+        """Arc length [m] of the path point nearest the robot (never decreases along one path).
+
+        Searched between the previous one and the carrot, so it cannot run ahead of the carrot
+        or jump to a later leg that passes nearby.
+        """
         return self._progress
 
     @property
     def last_command(self) -> tuple[float, float]:
         """The last ``(v [m/s], w [rad/s])`` returned."""
         return self._v, self._w
+
+    def set_last_command(self, v: float, w: float) -> None:
+        """Ramp the next commands from ``(v [m/s], w [rad/s])``, e.g. the robot's actual motion."""
+        self._v, self._w = float(v), float(w)
 
     def reset_velocity(self) -> None:
         """Forget the last command (after the robot was stopped externally, e.g. by a bump)."""
@@ -143,13 +155,16 @@ class PathFollower:
         r = self.robot
         gx, gy = self._xs[-1], self._ys[-1]
         d_goal = math.hypot(gx - x, gy - y)
-        if self._arrived or d_goal < self.goal_tolerance:
-            self._arrived = True
+        tx, ty = self._advance_carrot(x, y)
+        self._progress = self._nearest(x, y)
+        # arrived: near the end with the carrot there too (a path passing near its own end
+        # earlier does not count); braking out of the tolerance again resumes the approach
+        self._arrived = d_goal < self.goal_tolerance and self._carrot_s >= self._cum[-1]
+        if self._arrived:
             v, w = self._ramp(0.0, 0.0, dt)
             if v == 0.0 and w == 0.0:
                 self._done = True
             return v, w, self._done
-        tx, ty = self._advance_carrot(x, y)
         dx, dy = tx - x, ty - y
         c, s = math.cos(theta), math.sin(theta)
         lx, ly = c * dx + s * dy, -s * dx + c * dy  # carrot in the robot frame
@@ -173,7 +188,7 @@ class PathFollower:
         if abs(kappa) > 1e-9:
             v_des = min(v_des, r.max_angular_speed / abs(kappa))
         # stop at the goal: v^2 <= 2 a (d - tol / 2) and v <= gain d
-        remaining = max(math.hypot(lx, ly) + self._cum[-1] - self._progress, d_goal)
+        remaining = max(math.hypot(lx, ly) + self._cum[-1] - self._carrot_s, d_goal)
         brake = math.sqrt(2.0 * r.max_linear_accel * max(remaining - 0.5 * self.goal_tolerance, 0))
         v_des = max(min(v_des, brake, GOAL_SPEED_GAIN * remaining), MIN_SPEED)
         v = _clamp(v_des, self._v - r.max_linear_accel * dt, self._v + r.max_linear_accel * dt)
@@ -196,12 +211,12 @@ class PathFollower:
 
         The new carrot is the first path point after the old one at ``lookahead`` or more from
         the robot (found by intersecting each segment with the lookahead circle), or the last
-        waypoint. Return the carrot [m]; its arc length is ``self._progress``.
+        waypoint. Return the carrot [m]; its arc length is ``self._carrot_s``.
         """
         xs, ys, cum = self._xs, self._ys, self._cum
         n_seg = len(xs) - 1
         ll = self.lookahead * self.lookahead
-        i, s = self._seg, self._progress
+        i, s = self._seg, self._carrot_s
         while i < n_seg:
             ax, ay = xs[i], ys[i]
             ex, ey = xs[i + 1] - ax, ys[i + 1] - ay
@@ -210,7 +225,7 @@ class PathFollower:
             fx, fy = ax + u0 * ex - x, ay + u0 * ey - y
             c = fx * fx + fy * fy - ll
             if c >= 0.0:  # (still) at least a lookahead away: the carrot
-                self._seg, self._progress = i, cum[i] + u0 * length
+                self._seg, self._carrot_s = i, cum[i] + u0 * length
                 return ax + u0 * ex, ay + u0 * ey
             # inside the circle: leave it where |f + t e|^2 = L^2, t >= 0 (the larger root)
             a = length * length
@@ -218,12 +233,36 @@ class PathFollower:
             t = (-b + math.sqrt(max(b * b - 4.0 * a * c, 0.0))) / (2.0 * a)
             if u0 + t <= 1.0:
                 u = u0 + t
-                self._seg, self._progress = i, cum[i] + u * length
+                self._seg, self._carrot_s = i, cum[i] + u * length
                 return ax + u * ex, ay + u * ey
             i += 1
             s = cum[i]
-        self._seg, self._progress = max(n_seg - 1, 0), cum[-1]
+        self._seg, self._carrot_s = max(n_seg - 1, 0), cum[-1]
         return xs[-1], ys[-1]
+
+    def _nearest(self, x: float, y: float) -> float:
+        """Return the arc length [m] of the path point nearest ``(x, y)`` in [progress, carrot]."""
+        xs, ys, cum = self._xs, self._ys, self._cum
+        s_lo, s_hi = self._progress, max(self._carrot_s, self._progress)
+        i = self._near_seg
+        n_seg = len(xs) - 1
+        best_d2, best_s, best_i = math.inf, s_lo, i
+        while i < n_seg and cum[i] <= s_hi:
+            length = cum[i + 1] - cum[i]
+            u_lo = max(0.0, (s_lo - cum[i]) / length)
+            u_hi = min(1.0, (s_hi - cum[i]) / length)
+            if u_lo <= u_hi:
+                ax, ay = xs[i], ys[i]
+                ex, ey = xs[i + 1] - ax, ys[i + 1] - ay
+                u = ((x - ax) * ex + (y - ay) * ey) / (length * length)
+                u = u_lo if u < u_lo else u_hi if u > u_hi else u
+                px, py = ax + u * ex - x, ay + u * ey - y
+                d2 = px * px + py * py
+                if d2 < best_d2:
+                    best_d2, best_s, best_i = d2, cum[i] + u * length, i
+            i += 1
+        self._near_seg = best_i
+        return best_s
 
 
 def _clamp(value: float, lo: float, hi: float) -> float:

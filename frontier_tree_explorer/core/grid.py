@@ -95,8 +95,13 @@ class LocalGrid:
         log_odds_occupied: float,
         log_odds_min: float,
         log_odds_max: float,
+        hit_depth: float = 0.0,
     ) -> None:
         """Ray-cast beams from ``origin_xy`` (2,) [m] to ``(N, 2)`` hits and ``(M, 2)`` free ends.
+
+        ``hit_depth`` [m] moves each hit that far further along its beam first: a return lies on
+        the obstacle's surface, which is as often the edge of the free cell in front as of the
+        obstacle cell, so half a cell of depth marks the obstacle cell and keeps the free one free.
 
         Every cell a beam passes through gets ``log_odds_free`` once per beam, except the end cell
         of a hit, which gets ``log_odds_occupied``; a free endpoint clears its whole beam including
@@ -109,6 +114,10 @@ class LocalGrid:
         """
         origin = np.asarray(origin_xy, dtype=float).reshape(2)
         hits = np.asarray(points, dtype=float).reshape(-1, 2)
+        if hit_depth and hits.shape[0]:
+            ray = hits - origin
+            length = np.hypot(ray[:, 0], ray[:, 1])
+            hits = hits + ray * (hit_depth / np.maximum(length, 1e-9))[:, None]
         ends = (
             np.empty((0, 2)) if free_endpoints is None
             else np.asarray(free_endpoints, dtype=float).reshape(-1, 2)
@@ -167,6 +176,7 @@ class LocalGrid:
             np.zeros(2), points, free_endpoints,
             log_odds_free=config.log_odds_free, log_odds_occupied=config.log_odds_occupied,
             log_odds_min=config.log_odds_min, log_odds_max=config.log_odds_max,
+            hit_depth=0.5 * config.resolution,
         )
         return grid
 

@@ -440,6 +440,29 @@ def clearance_cost(
     return 1.0 + weight * np.clip((comfort - c) / span, 0.0, 1.0)
 
 
+def relax_around(
+    traversable: ArrayLike, relaxed: ArrayLike, cell: ArrayLike, radius_cells: float
+) -> NDArray[np.bool_]:
+    """Return ``traversable`` with the cells of ``relaxed`` within ``radius_cells`` of ``cell``.
+
+    The robot may stand closer to a wall than the inflation allows (it bumped, or drifted); a
+    path must still start where it is. Pass as ``relaxed`` the cells where the robot's body fits
+    (clearance > its radius, no margin): the path then leaves the wall from the robot's cell
+    instead of from a snapped cell that may lie on the wall's far side.
+    """
+    out = np.array(traversable, dtype=bool, copy=True)
+    rel = np.asarray(relaxed, dtype=bool)
+    r0, c0 = (int(v) for v in np.asarray(cell).reshape(2))
+    k = int(math.ceil(radius_cells))
+    rows, cols = out.shape
+    lo_r, hi_r = max(r0 - k, 0), min(r0 + k + 1, rows)
+    lo_c, hi_c = max(c0 - k, 0), min(c0 + k + 1, cols)
+    rr, cc = np.mgrid[lo_r:hi_r, lo_c:hi_c]
+    disc = (rr - r0) ** 2 + (cc - c0) ** 2 <= radius_cells**2
+    out[lo_r:hi_r, lo_c:hi_c] |= disc & rel[lo_r:hi_r, lo_c:hi_c]
+    return out
+
+
 def path_length_m(points: ArrayLike) -> float:
     """Return the length [m] of the polyline through ``(K, 2)`` points [m] (0 for K < 2)."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)

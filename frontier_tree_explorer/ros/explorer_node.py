@@ -37,10 +37,11 @@ and rear scans into one 360 degree cloud (odometry history for the motion betwee
 with ``node.goals_only``, publishes ``goal_pose`` and waits until odometry is within
 ``node.goal_tolerance`` of it. A collision guard stops the robot when the latest scans show a
 point in its driving corridor (the path ahead) within ``node.collision_distance`` of its front;
-after a few retries the target is reported unreachable and the explorer asked again. A watchdog
-sends zero velocity when the odometry or both scans are older than ``node.sensor_timeout``, when
-paused and on shutdown; one silent scanner is tolerated with a warning. All times are the node's
-clock (``use_sim_time`` works).
+after a few retries the robot observes from where it stands when it is near the goal, or reports
+the target unreachable, and the explorer is asked again. A watchdog sends zero velocity when the
+odometry or both scans are older than ``node.sensor_timeout``, when paused and on shutdown; one
+silent scanner is tolerated with a warning. All times are the node's clock (``use_sim_time``
+works).
 """
 
 from __future__ import annotations
@@ -92,6 +93,9 @@ STOPPED_TURN_RATE = 0.05  # [rad/s]
 BLOCKED_WAIT = 1.0  # the collision guard waits this long before trying again [s]
 MAX_BLOCKED_RETRIES = 3  # then the target is reported unreachable
 STUCK_TIMEOUT = 20.0  # no 5 cm of progress along the path for this long: unreachable [s]
+# a leg ended by the guard (or no progress) this close to the goal counts as an arrival: the
+# robot observes the frontier from there, as the explorer's passive arrivals within 1 m [m]
+NEAR_GOAL_ARRIVAL = 1.0
 GOAL_TIMEOUT = 300.0  # goals_only: a goal not reached within this is unreachable [s]
 ZERO_HOLD = 1.0  # zero velocity is repeated this long after a stop (then the node is quiet) [s]
 GUARD_RADIUS_FACTOR = 0.75  # the guard's body disc: this times robot.radius (~P3-DX half width)
@@ -448,12 +452,7 @@ class ExplorerNode(Node):
             self._retries += 1
             self.stop_robot()
             if self._retries > MAX_BLOCKED_RETRIES:
-                self.get_logger().warning(
-                    f'target {self.decision.target_node} blocked {self._retries - 1} times: '
-                    'reported unreachable'
-                )
-                self.explorer.report_unreachable()
-                self._set_state('arriving')
+                self._end_leg(f'blocked {self._retries - 1} times')
                 return
             self.get_logger().info(
                 f'obstacle within {self.config.node.collision_distance:g} m ahead: stop '
@@ -465,16 +464,32 @@ class ExplorerNode(Node):
         if self.follower.progress > self._best_progress + 0.05:
             self._best_progress, self._progress_time = self.follower.progress, now
         elif now - self._progress_time > STUCK_TIMEOUT:
-            self.get_logger().warning(
-                f'no progress towards target {self.decision.target_node} for '
-                f'{STUCK_TIMEOUT:g} s: reported unreachable'
-            )
             self.stop_robot()
-            self.explorer.report_unreachable()
-            self._set_state('arriving')
+            self._end_leg(f'no progress for {STUCK_TIMEOUT:g} s')
             return
         self._stop_since = None
         self.send_velocity(v, w)
+
+    def _end_leg(self, why: str) -> None:
+        """Give up following the path: an arrival if near the goal, else the target failed.
+
+        Within ``NEAR_GOAL_ARRIVAL`` of the goal the robot observes from where it stands (the
+        explorer registers the node at the robot's actual pose, as after a normal arrival);
+        farther away the target is reported unreachable first. Either way the explorer is asked
+        again at the next arrival.
+        """
+        target = self.decision.target_node if self.decision is not None else None
+        gap = float(np.hypot(*(self._pose[:2] - self.goal[:2])))
+        if gap <= NEAR_GOAL_ARRIVAL:
+            self.get_logger().info(
+                f'target {target} {why}, {gap:.2f} m short of it: observing from here'
+            )
+        else:
+            self.get_logger().warning(
+                f'target {target} {why}, {gap:.2f} m from it: reported unreachable'
+            )
+            self.explorer.report_unreachable()
+        self._set_state('arriving')
 
     def obstacle_ahead(self, fresh: list[str]) -> bool:
         """True if a point of the latest scans lies in the corridor of the path ahead.

@@ -12,8 +12,9 @@ frame's pose in the world is therefore ``start_pose``, exactly, at time 0).
   ``var(translation) = k_t^2 d``, ``var(heading) = k_rm^2 d + k_rr^2 |dtheta|`` per step.
 - ``scan('front' | 'rear')`` ray-casts the scanner at its true mount pose: all beams at once,
   sphere tracing on the distance transform (each beam jumps by its clearance, which can never
-  cross a wall) and fine steps of a third of a cell near walls, then bisection of the last step
-  to a fraction of a millimetre. Readings beyond the maximum range are ``+inf``.
+  cross a wall) and, near walls, exact cell-by-cell (DDA) steps, so a hit is found at the wall
+  cell's boundary. Readings beyond the maximum range are ``+inf``. Both scans of 682 beams take
+  about 2 to 3 ms (5 ms at most) on the bundled and benchmark maps.
 - ``follow_path(path_odom)`` drives along a path given in the odometry frame with
   ``core.follower.PathFollower``, fed by the noisy odometry as a real robot is.
 """
@@ -196,7 +197,7 @@ class Simulator:
         max_time: float | None = None,
         goal_tolerance: float | None = None,
         progress_timeout: float = 10.0,
-        max_collisions: int = 5,
+        max_collisions: int = 3,
     ) -> FollowResult:
         """Drive along ``(K, 2)`` waypoints [m] in the odometry frame; stop at the end.
 
@@ -208,7 +209,7 @@ class Simulator:
         tol = self.config.node.goal_tolerance if goal_tolerance is None else goal_tolerance
         follower = PathFollower(self.config.robot, tol)
         follower.set_path(path_odom)
-        follower._v, follower._w = self._v, self._w  # ramp from the robot's actual motion
+        follower.set_last_command(self._v, self._w)  # ramp from the robot's actual motion
         if max_time is None:
             max_time = 3.0 * follower.path_length / self.config.robot.max_linear_speed + 30.0
         dt = self.config.sim.dt
@@ -321,77 +322,59 @@ class Simulator:
     ) -> NDArray[np.float64]:
         """Return the ``(B,)`` distances [m] from ``(B, 2)`` origins along ``(B,)`` world angles.
 
-        The distance is to the first wall cell's boundary; ``+inf`` beyond ``max_range``, 0 for a
-        ray that starts inside a wall.
+        The distance is to the boundary of the first wall cell the ray enters; ``+inf`` beyond
+        ``max_range``; 0 for a ray that starts inside a wall.
+
+        All beams advance together. Each step is the larger of (a) the clearance at the current
+        cell minus ``sqrt(2) resolution`` (the distance transform is between cell centres, so
+        this much can be jumped without touching any wall cell: sphere tracing) and (b) the
+        distance to the current cell's exit (a DDA step into the next cell the ray crosses).
+        (b) visits every cell near walls, so a ray cannot slip through a one-cell diagonal wall
+        (fixed sub-cell steps did, 2% of rays), and a hit is found exactly at a cell boundary.
         """
         o = np.asarray(origins, dtype=float).reshape(-1, 2)
         ang = np.asarray(angles, dtype=float).reshape(-1)
         res = self._res
-        safe = math.sqrt(2.0) * res  # EDT error bound: half a diagonal at each end
-        fine = res / 3.0
+        safe = math.sqrt(2.0) * res
+        eps = 1e-6 * res  # pushes a DDA step over the boundary into the next cell
         limit = max_range + res
         out = np.full(ang.size, np.inf)
         idx = np.arange(ang.size)
-        ox, oy = o[:, 0].copy(), o[:, 1].copy()
+        # positions in cell units relative to the grid's corner
+        gx = (o[:, 0] - self._ox0) / res
+        gy = (o[:, 1] - self._oy0) / res
         dx, dy = np.cos(ang), np.sin(ang)
+        with np.errstate(divide='ignore'):
+            inv_x = np.where(dx != 0.0, res / np.abs(dx), np.inf)  # [m] per cell along x
+            inv_y = np.where(dy != 0.0, res / np.abs(dy), np.inf)
+        pos_x, pos_y = dx > 0.0, dy > 0.0
         t = np.zeros(ang.size)
-        t_prev = np.zeros(ang.size)
-        hit_i, hit_lo, hit_hi = [], [], []
-        for _ in range(10000):
+        cols, rows = self._cols, self._rows
+        for _ in range(100000):
             if idx.size == 0:
                 break
-            flat = self._flat_index(ox + t * dx, oy + t * dy)
+            fx = gx + t * (dx / res)
+            fy = gy + t * (dy / res)
+            cx = np.floor(fx)
+            cy = np.floor(fy)
+            row = np.clip(cy, 0, rows - 1).astype(np.int64)
+            flat = row * cols + np.clip(cx, 0, cols - 1).astype(np.int64)
             hit = self._occ_flat[flat]
-            over = t > limit
-            stop = hit | over
+            stop = hit | (t > limit)
             if stop.any():
-                hit_i.append(idx[hit])
-                hit_lo.append(t_prev[hit])
-                hit_hi.append(t[hit])
+                out[idx[hit]] = t[hit]
                 keep = ~stop
-                idx, ox, oy, dx, dy = idx[keep], ox[keep], oy[keep], dx[keep], dy[keep]
-                t, flat = t[keep], flat[keep]
-            t_prev = t
-            t = t + np.maximum(self._clear_flat[flat] - safe, fine)
-        if hit_i:
-            out[np.concatenate(hit_i)] = self._refine(
-                o,
-                dx=np.cos(ang),
-                dy=np.sin(ang),
-                beams=np.concatenate(hit_i),
-                lo=np.concatenate(hit_lo),
-                hi=np.concatenate(hit_hi),
-            )
+                idx, gx, gy, dx, dy = idx[keep], gx[keep], gy[keep], dx[keep], dy[keep]
+                inv_x, inv_y, pos_x, pos_y = inv_x[keep], inv_y[keep], pos_x[keep], pos_y[keep]
+                t, fx, fy = t[keep], fx[keep], fy[keep]
+                cx, cy, flat = cx[keep], cy[keep], flat[keep]
+            # distance [m] to the cell's exit along x and along y (inf for an axis-parallel ray)
+            with np.errstate(invalid='ignore'):
+                ex = np.where(pos_x, cx + 1.0 - fx, fx - cx) * inv_x
+                ey = np.where(pos_y, cy + 1.0 - fy, fy - cy) * inv_y
+                dda = np.fmin(ex, ey)  # fmin: a nan (0 * inf) on one axis yields the other
+            t = t + np.maximum(self._clear_flat[flat] - safe, dda + eps)
         out[out > max_range] = np.inf
-        return out
-
-    def _flat_index(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.int64]:
-        c = np.clip(np.floor((x - self._ox0) / self._res), 0, self._cols - 1).astype(np.int64)
-        r = np.clip(np.floor((y - self._oy0) / self._res), 0, self._rows - 1).astype(np.int64)
-        return r * self._cols + c
-
-    def _refine(
-        self,
-        o: NDArray[np.float64],
-        *,
-        dx: NDArray[np.float64],
-        dy: NDArray[np.float64],
-        beams: NDArray[np.int64],
-        lo: NDArray[np.float64],
-        hi: NDArray[np.float64],
-        iterations: int = 6,
-    ) -> NDArray[np.float64]:
-        """Bisect ``[lo, hi]`` (free at ``lo``, wall at ``hi``) to the wall's boundary [m]."""
-        ox, oy, ddx, ddy = o[beams, 0], o[beams, 1], dx[beams], dy[beams]
-        lo, hi = lo.copy(), hi.copy()
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            wall = self._occ_flat[self._flat_index(ox + mid * ddx, oy + mid * ddy)]
-            hi = np.where(wall, mid, hi)
-            lo = np.where(wall, lo, mid)
-        started_inside = hi == 0.0
-        out = 0.5 * (lo + hi)
-        out[started_inside] = 0.0
         return out
 
 

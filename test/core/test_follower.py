@@ -93,6 +93,17 @@ def test_respects_speed_and_acceleration_limits() -> None:
     assert np.all(steps[:, 1] <= robot.max_angular_accel * DT + 1e-12)
 
 
+def test_progress_is_the_nearest_path_point() -> None:
+    f = PathFollower(RobotConfig(), 0.15)
+    f.set_path(np.array([[0.0, 0.0], [6.0, 0.0]]))
+    x = 0.0
+    for _ in range(200):
+        v, _, _ = f.command(np.array([x, 0.05, 0.0]), DT)
+        assert f.progress == pytest.approx(x, abs=1e-9)
+        x += v * DT
+    assert x > 3.0
+
+
 def test_goal_at_the_robot_is_done_at_once() -> None:
     f = PathFollower(RobotConfig(), 0.15)
     f.set_path(np.array([[0.1, 0.0]]))

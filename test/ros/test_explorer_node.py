@@ -28,10 +28,11 @@ MAX_SPIN_S = 15.0  # bound on waiting for an event (not a timing assertion)
 
 
 class StandInExplorer:
-    """The Explorer facade with a fixed answer: go 5 m straight ahead."""
+    """The Explorer facade with a fixed answer: go ``goal_x`` (5 m) straight ahead."""
 
-    def __init__(self, config):
+    def __init__(self, config, goal_x=5.0):
         self.config = config
+        self.goal_x = goal_x
         self.tree = FrontierTree()
         self.tree.add_root()
         self.tree.add_child(0, [5.0, 0.0, 0.0], 5.0)
@@ -43,8 +44,9 @@ class StandInExplorer:
         self.steps += 1
         self.observations.append(obs)
         return Decision(
-            complete=False, target_node=1, reason='stand-in', path=np.array([[0, 0], [5, 0.0]]),
-            goal_pose=np.array([5.0, 0.0, 0.0]), path_length_m=5.0, current_node=0,
+            complete=False, target_node=1, reason='stand-in',
+            path=np.array([[0.0, 0.0], [self.goal_x, 0.0]]),
+            goal_pose=np.array([self.goal_x, 0.0, 0.0]), path_length_m=self.goal_x, current_node=0,
             new_nodes=[1], loop_closure=None, decision_time_ms=0.1,
         )
 
@@ -113,11 +115,12 @@ def _linear(msg):
 def setup(ctx, request):
     cmd_type_name = getattr(request, 'param', 'twist')
     goals_only = cmd_type_name == 'goals_only'
-    cmd_type_name = 'twist' if goals_only else cmd_type_name
+    goal_x = 0.8 if cmd_type_name == 'near_goal' else 5.0
+    cmd_type_name = 'twist_stamped' if cmd_type_name == 'twist_stamped' else 'twist'
     cmd_type = TwistStamped if cmd_type_name == 'twist_stamped' else Twist
     node = ExplorerNode(
         context=ctx,
-        explorer_factory=StandInExplorer,
+        explorer_factory=lambda cfg: StandInExplorer(cfg, goal_x),
         parameter_overrides=[
             Parameter('node.cmd_vel_type', value=cmd_type_name),
             Parameter('node.goals_only', value=goals_only),
@@ -208,18 +211,31 @@ def test_pause_stops_the_robot(setup):
     assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
 
 
+def _wall_ahead(robot):
+    # the front scanner (at x = 0.13 m) sees a wall 0.3 m ahead: 0.43 m from the robot's centre
+    angles = -2.0 + 4.0 / 99 * np.arange(100)
+    robot.front_ranges = np.where(np.abs(angles) < 0.5, 0.3 / np.cos(angles), math.inf)
+
+
 def test_collision_guard_stops_for_a_wall_ahead_and_reports_unreachable(setup):
     node, robot, ex, _ = setup
     assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
-    # the front scanner (at x = 0.13 m) sees a wall 0.3 m ahead: 0.43 m from the robot's centre
-    angles = -2.0 + 4.0 / 99 * np.arange(100)
-    with np.errstate(divide='ignore'):
-        robot.front_ranges = np.where(np.abs(angles) < 0.5, 0.3 / np.cos(angles), math.inf)
+    _wall_ahead(robot)
     assert _spin_until(ex, lambda: node.state == 'blocked')
     robot.cmds.clear()
     assert _spin_until(ex, lambda: len(robot.cmds) >= 3)
     assert all(_linear(m) == 0.0 for m in robot.cmds)
-    assert _spin_until(ex, lambda: node.explorer.unreachable == 1)
+    # 5 m from the goal: after the retries the target is reported, then the explorer asked again
+    assert _spin_until(ex, lambda: node.explorer.steps == 2)
+    assert node.explorer.unreachable == 1
+
+
+@pytest.mark.parametrize('setup', ['near_goal'], indirect=True)
+def test_collision_guard_near_the_goal_observes_from_there(setup):
+    node, robot, ex, _ = setup
+    _wall_ahead(robot)  # the goal is 0.8 m ahead, the wall 0.43 m
+    assert _spin_until(ex, lambda: node.explorer.steps == 2)
+    assert node.explorer.unreachable == 0  # an arrival short of the goal, not a failure
 
 
 def test_obstacle_on_path_geometry():

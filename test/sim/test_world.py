@@ -89,6 +89,23 @@ def test_beyond_max_range_is_inf_and_noise_is_seeded() -> None:
     assert 0.008 < err.std() < 0.012
 
 
+def test_rays_do_not_slip_through_a_one_cell_diagonal_wall() -> None:
+    n = 120
+    state = np.full((n, n), IMAGE_FREE, dtype=np.int8)
+    state[np.arange(n), np.arange(n)] = IMAGE_OCCUPIED  # 8-connected diagonal, one cell thick
+    gt = from_image_state(state, RES)
+    sim = Simulator(gt, config(), [4.0, 1.0, 0.0])
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        ox = rng.uniform(1.0, 5.0)
+        origin = np.array([ox, rng.uniform(0.2, ox - 0.2)])  # below the diagonal (y < x)
+        ang = rng.uniform(0.0, 2.0 * np.pi, 1000)
+        r = sim.cast_rays(np.tile(origin, (1000, 1)), ang, 20.0)
+        assert np.all(np.isfinite(r))
+        ends = origin + np.column_stack([np.cos(ang), np.sin(ang)]) * r[:, None]
+        assert np.all(ends[:, 1] <= ends[:, 0] + RES * 1.01)
+
+
 def test_bad_scanner_name() -> None:
     sim = Simulator(room(4.0, 4.0), config(), [0.0, 0.0, 0.0])
     with pytest.raises(ConfigError):
@@ -233,7 +250,7 @@ def test_follow_into_a_wall_is_blocked() -> None:
     sim = Simulator(room(4.0, 4.0), config(), [0.0, 0.0, 0.0])
     result = sim.follow_path(np.array([[0.0, 0.0], [3.5, 0.0]]))
     assert result.blocked and result.collided and not result.reached
-    assert result.collisions == 6
+    assert result.collisions == 4  # max_collisions = 3 retries, then blocked
     assert sim.true_pose[0] < 2.0 - 0.2
 
 
