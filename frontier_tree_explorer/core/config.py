@@ -98,9 +98,11 @@ class KnownConfig:
 class OdometryNoiseConfig:
     """Odometry noise model: the covariance of actual edges, and the simulator's noise."""
 
-    translation_per_m: float = 0.03  # std of translation error per metre travelled [m/m]
-    rotation_per_m: float = 0.01  # std of heading error per metre travelled [rad/m]
-    rotation_per_rad: float = 0.03  # std of heading error per radian turned [rad/rad]
+    # Defaults: a calibrated P3-DX (about 2 % of distance; about 1.4 degrees per full turn);
+    # over a 40 m hall that is metres of drift, which loop closing has to remove.
+    translation_per_m: float = 0.02  # std of translation error per sqrt(m) travelled [m/sqrt(m)]
+    rotation_per_m: float = 0.005  # std of heading error per sqrt(m) travelled [rad/sqrt(m)]
+    rotation_per_rad: float = 0.01  # std of heading error per sqrt(rad) turned [rad/sqrt(rad)]
 
 
 @dataclasses.dataclass

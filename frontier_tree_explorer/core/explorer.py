@@ -43,7 +43,7 @@ from frontier_tree_explorer.core.geometry import (
     relative,
     transform_points,
 )
-from frontier_tree_explorer.core.grid import FREE, LocalGrid, merge_grids
+from frontier_tree_explorer.core.grid import FREE, UNKNOWN, LocalGrid, merge_grids
 from frontier_tree_explorer.core.iekf import correct_loop
 from frontier_tree_explorer.core.odometry import edge_covariance
 from frontier_tree_explorer.core.strategies import (
@@ -67,6 +67,8 @@ PASSIVE_ARRIVAL_DISTANCE = 1.0
 PATH_COMFORT_CLEARANCE = 0.25
 # Around the robot, a path may use every cell where the robot's body fits (relax_around) [m].
 START_RELAX = 0.6
+# Localization needs at least this share of the scan's points on cells the map knows.
+MIN_KNOWN_SHARE = 0.3
 
 
 @dataclasses.dataclass
@@ -213,10 +215,11 @@ class Explorer:
         """Return every visited node's local map merged in the root node's frame."""
         if self._nearest is not None:
             return self._nearest.grid
-        poses = self._poses()
-        visited = [n for n in self._grids if n in poses]
+        ids = sorted(self.tree.maps)
+        if len(ids) == 1:
+            return self.tree.maps[ids[0]].grid.transformed(self._map_in_root(ids[0]))
         grid = merge_grids(
-            [self._grids[n] for n in visited], [poses[n] for n in visited],
+            [self.tree.maps[m].grid for m in ids], [self._map_in_root(m) for m in ids],
             log_odds_min=self.config.grid.log_odds_min,
             log_odds_max=self.config.grid.log_odds_max,
         )
@@ -314,11 +317,39 @@ class Explorer:
         here = compose(node_on_map, est)
         near = np.hypot(*(points - here[:2]).T) < self.config.scan.max_range + 1.0
         reference = transform_points(inverse(node_on_map), points[near])
-        result = self._match_points(reference, cloud, est, tracking=True)
+        states = rec.grid.states(self.config.grid.free_probability,
+                                 self.config.grid.occupied_probability)
+        known = (rec.grid, states != UNKNOWN, inverse(node_on_map))
+        result = self._match_points(reference, cloud, est, tracking=True, known=known)
         if result is None:
             return est
         LOG.debug('localized on map %d (ratio %.2f)', rec.id, result.matching_ratio)
         return np.asarray(result.transform, dtype=float)
+
+    def _explained(
+        self,
+        transform: NDArray[np.float64],
+        reference: NDArray[np.float64],
+        cloud: NDArray[np.float64],
+        known: tuple[LocalGrid, NDArray[np.bool_], NDArray[np.float64]],
+    ) -> float:
+        """Share of the scan's points on known map cells that lie on a map point (0 if few).
+
+        A scan taken on the edge of the map sees much that the map has not: counting those points
+        (as eq. 3 would) rejects good matches exactly where drift is largest.
+        """
+        grid, known_mask, grid_pose = known
+        moved = transform_points(transform, cloud)
+        cells = grid.world_to_cell(transform_points(inverse(grid_pose), moved))
+        inside = grid.inside(cells)
+        on_known = np.zeros(len(moved), dtype=bool)
+        on_known[inside] = known_mask[cells[inside, 0], cells[inside, 1]]
+        if on_known.sum() < MIN_KNOWN_SHARE * len(moved):
+            return 0.0
+        dist, _ = cKDTree(reference).query(
+            moved[on_known], distance_upper_bound=self.config.loop_closing.correspondence_distance
+        )
+        return float(np.mean(np.isfinite(dist)))
 
     def _occupied_points(self, map_id: int) -> NDArray[np.float64]:
         """The ``(K, 2)`` centres of a map's occupied cells in the map's frame [m] (cached)."""
@@ -421,7 +452,7 @@ class Explorer:
             standoff=cfg.frontier.standoff,
             traversable=strict, clearance=strict_clearance, states=merged_states,
         )
-        self._mark_known_in(merged, node)
+        self._mark_known_in(merged, self._poses()[node])
         if not groups:
             return []
         field = planning.distance_field(traversable, robot_cell)
@@ -479,9 +510,7 @@ class Explorer:
         log_odds = grid.log_odds.astype(np.float64).copy()
         for mid in map_ids:
             rec = self.tree.maps[mid]
-            member = rec.node_ids[0]
-            map_in_root = compose(poses[member], inverse(rec.poses[member]))
-            map_in_node = relative(poses[node], map_in_root)
+            map_in_node = relative(poses[node], self._map_in_root(mid))
             log_odds += rec.grid.transformed(map_in_node, like=grid).log_odds
         np.clip(log_odds, self.config.grid.log_odds_min, self.config.grid.log_odds_max, log_odds)
         return LocalGrid(log_odds.astype(np.float32), grid.resolution, grid.origin.copy())
@@ -497,13 +526,13 @@ class Explorer:
 
     # ------------------------------------------------------------------ known children (eq. 5)
 
-    def _mark_known_in(self, grid: LocalGrid, frame_node: int) -> None:
-        """Mark unexplored nodes lying in known free space of ``grid`` (``frame_node``'s frame)."""
+    def _mark_known_in(self, grid: LocalGrid, grid_in_root: NDArray[np.float64]) -> None:
+        """Mark unexplored nodes lying in known free space of ``grid`` (its frame given)."""
         cfg = self.config
         poses = self._poses()
         states = None
         for nid in self.tree.unexplored_nodes():
-            xy = relative(poses[frame_node], poses[nid])[:2]
+            xy = relative(grid_in_root, poses[nid])[:2]
             cell = grid.world_to_cell(xy[None, :])[0]
             if not grid.inside(cell[None, :])[0]:
                 continue
@@ -533,8 +562,13 @@ class Explorer:
         guess: NDArray[np.float64],
         *,
         tracking: bool = False,
+        known: tuple[LocalGrid, NDArray[np.bool_], NDArray[np.float64]] | None = None,
     ) -> sm.MatchResult | None:
         """ICP of ``cloud`` against ``reference`` from ``guess``; the result if accepted.
+
+        With ``known = (grid, known_mask, grid_pose)`` (a map, which cells it knows, and its pose
+        in the reference frame) the ratio is the share of the scan's points the map explains
+        among those that land on known cells (``_explained``), not eq. 3.
 
         Loop closing accepts a matching ratio above ``min_matching_ratio`` within
         ``max_translation_correction`` / ``max_rotation_correction`` of ``guess``; localization
@@ -549,7 +583,8 @@ class Explorer:
             min_ratio = lc.min_matching_ratio
             max_t, max_r = lc.max_translation_correction, lc.max_rotation_correction
         try:
-            result = sm.match_scans(
+            matcher = sm.refine_pose if tracking else sm.match_scans
+            result = matcher(
                 reference, cloud, guess,
                 correspondence_distance=lc.correspondence_distance,
                 voxel_pyramid=lc.voxel_pyramid,
@@ -557,14 +592,9 @@ class Explorer:
         except ScanMatchError as exc:
             LOG.info('scan matching failed: %s', exc)
             return None
-        ratio = result.matching_ratio
-        if tracking:
-            # Against a map, Cor's min(N_i, N_j) may be the map's few points: score instead the
-            # share of the scan's own points that the map explains.
-            moved = transform_points(result.transform, cloud)
-            tree = cKDTree(reference)
-            dist, _ = tree.query(moved, distance_upper_bound=lc.correspondence_distance)
-            ratio = float(np.mean(np.isfinite(dist)))
+        ratio = result.matching_ratio if known is None else self._explained(
+            result.transform, reference, cloud, known
+        )
         if ratio < min_ratio:
             return None
         # A match far from the odometry estimate is more likely a look-alike place (or the
@@ -652,18 +682,29 @@ class Explorer:
     # ------------------------------------------------------------------ map merging
 
     def _merge_nodes(self, nodes: list[int]) -> None:
-        """Merge the local maps of ``nodes`` (and of every node sharing them) into one map."""
+        """Merge the local maps of ``nodes`` (and of every node sharing them) into one map.
+
+        Each map's grid is placed by its pose from the (corrected) edges and the grids are
+        merged (``merge_grids``): a merge costs as many grid transforms as maps, not nodes.
+        Nodes keep their poses on their old map, carried onto the new one; the IEKF corrects
+        the edges, and a map's inside is not redrawn after it was merged.
+        """
         map_ids = list(dict.fromkeys(
             self.tree.nodes[n].map_id for n in nodes if self.tree.nodes[n].map_id is not None
         ))
         if len(map_ids) < 2:
             return
-        members = sorted({m for mid in map_ids for m in self.tree.maps[mid].node_ids})
-        poses = self._poses()
-        anchor = members[0]
-        on_map = {m: relative(poses[anchor], poses[m]) for m in members}
+        base_in_root = self._map_in_root(map_ids[0])
+        grids, grid_poses, on_map = [], [], {}
+        for mid in map_ids:
+            rec = self.tree.maps[mid]
+            rec_in_base = relative(base_in_root, self._map_in_root(mid))
+            grids.append(rec.grid)
+            grid_poses.append(rec_in_base)
+            for n in rec.node_ids:
+                on_map[n] = compose(rec_in_base, rec.poses[n])
         grid = merge_grids(
-            [self._grids[m] for m in members], [on_map[m] for m in members],
+            grids, grid_poses,
             log_odds_min=self.config.grid.log_odds_min,
             log_odds_max=self.config.grid.log_odds_max,
         )
@@ -671,8 +712,16 @@ class Explorer:
             self._traversable_cache.pop(mid, None)
             self._occupied_cache.pop(mid, None)
         new_id = self.tree.merge_maps(map_ids, grid, on_map)
-        self._mark_known_in(grid, anchor)
-        LOG.debug('merged maps %s into map %d (%d nodes)', map_ids, new_id, len(members))
+        self._mark_known_in(grid, base_in_root)
+        LOG.debug('merged maps %s into map %d (%d nodes)', map_ids, new_id, len(on_map))
+
+    def _map_in_root(self, map_id: int) -> NDArray[np.float64]:
+        """The pose of a map's frame in the root frame: the mean over its nodes' estimates."""
+        rec = self.tree.maps[map_id]
+        poses = self._poses()
+        implied = np.array([compose(poses[n], inverse(rec.poses[n])) for n in rec.node_ids])
+        heading = math.atan2(np.sin(implied[:, 2]).mean(), np.cos(implied[:, 2]).mean())
+        return np.array([implied[:, 0].mean(), implied[:, 1].mean(), heading])
 
     # ------------------------------------------------------------------ poses
 
@@ -810,9 +859,7 @@ class Explorer:
     ) -> tuple[NDArray[np.float64], float] | None:
         """A* on map ``map_id`` between two root-frame points; ``(points, length)`` or None."""
         rec = self.tree.maps[map_id]
-        poses = self._poses()
-        member = rec.node_ids[0]
-        map_in_root = compose(poses[member], inverse(rec.poses[member]))
+        map_in_root = self._map_in_root(map_id)
         grid: LocalGrid = rec.grid
         local = transform_points(inverse(map_in_root), np.vstack([start_xy, goal_xy]))
         cells = grid.world_to_cell(local)

@@ -455,3 +455,42 @@ def match_scans(
         candidates_tried=len(starts),
         rmse=rmse,
     )
+
+
+def refine_pose(
+    reference: ArrayLike,
+    current: ArrayLike,
+    initial_guess: ArrayLike,
+    *,
+    correspondence_distance: float = 0.1,
+    voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
+) -> MatchResult:
+    """ICP of ``current`` on ``reference`` from ``initial_guess`` only: localization, not search.
+
+    The cheap sibling of ``match_scans`` for a robot that knows roughly where it is (odometry
+    over a few metres): one start, the kiss-icp pyramid, no histogram or translation search.
+    ``rotation_guess`` is the guess's heading. Raises ``ScanMatchError`` for fewer than 10 points.
+    """
+    ref = np.asarray(reference, dtype=float).reshape(-1, 2)
+    cur = np.asarray(current, dtype=float).reshape(-1, 2)
+    ref = ref[np.all(np.isfinite(ref), axis=1)]
+    cur = cur[np.all(np.isfinite(cur), axis=1)]
+    if len(ref) < MIN_POINTS or len(cur) < MIN_POINTS:
+        msg = (
+            f'cannot match clouds of {len(ref)} and {len(cur)} points: '
+            f'need at least {MIN_POINTS} each'
+        )
+        raise ScanMatchError(msg)
+    guess = np.asarray(initial_guess, dtype=float).reshape(3)
+    pyramid = _Pyramid(ref, voxel_pyramid)
+    pose = pyramid.align(pyramid.sources(cur), guess, slice(0, None))
+    tree = cKDTree(ref)
+    moved = transform_points(pose, cur)
+    return MatchResult(
+        transform=pose,
+        matching_ratio=_ratio(tree, len(ref), moved, correspondence_distance),
+        bhattacharyya_distance=float('nan'),
+        rotation_guess=float(guess[2]),
+        candidates_tried=1,
+        rmse=_rmse(tree, moved, correspondence_distance),
+    )
