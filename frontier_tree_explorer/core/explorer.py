@@ -217,7 +217,8 @@ class Explorer:
             return self._nearest.grid
         ids = sorted(self.tree.maps)
         if len(ids) == 1:
-            return self.tree.maps[ids[0]].grid.transformed(self._map_in_root(ids[0]))
+            only = self.tree.maps[ids[0]].grid
+            return only.transformed(self._map_in_root(ids[0])).crop_to_known()
         grid = merge_grids(
             [self.tree.maps[m].grid for m in ids], [self._map_in_root(m) for m in ids],
             log_odds_min=self.config.grid.log_odds_min,
