@@ -16,7 +16,7 @@ explorer:
     scan.front_mount: [0.13, 0.0, 0.0]
     scan.rear_mount: [-0.13, 0.0, 3.141592653589793]
     scan.max_range: 8.0               # readings beyond are not points [m]
-    scan.clear_out_of_range: false    # an out-of-range reading clears free space to max_range
+    scan.clear_out_of_range: true     # a reading with no return clears free space to max_range
     # local log-odds grids (paper 3.1)
     grid.resolution: 0.05             # [m]
     grid.margin: 1.0                  # local grid half-side = scan.max_range + margin [m]
@@ -46,9 +46,9 @@ explorer:
     known.entropy_window: 7           # [cells], odd
     known.entropy_limit: 5.0          # [nats]
     # odometry noise model (covariance of actual edges)
-    odometry_noise.translation_per_m: 0.03
-    odometry_noise.rotation_per_m: 0.01
-    odometry_noise.rotation_per_rad: 0.03
+    odometry_noise.translation_per_m: 0.02
+    odometry_noise.rotation_per_m: 0.005
+    odometry_noise.rotation_per_rad: 0.01
     # target selection
     explore.strategy: bfs             # bfs | dfs | nearest
     explore.max_steps: 400

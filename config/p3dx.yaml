@@ -30,6 +30,10 @@ explorer:
     scan.max_range: 5.6               # URG-04LX range [m]
     scan.clear_out_of_range: false    # the URG-04LX reports errors as short ranges, not inf
     grid.margin: 1.0                  # local grids 2 x (5.6 + 1.0) m wide
+    # loop closing: the paper's 0.85 belongs to 8 m scans; at 5.6 m on real walls (FR079 and
+    # ACES logs, bench/calibrate_loop_closing.py) 0.75 keeps false acceptance near 0 with about
+    # half the revisits accepted; the odometry gate rejects the rest of the look-alikes
+    loop_closing.min_matching_ratio: 0.75
     node.cmd_vel_type: twist_stamped  # pioneer_ros2; set `twist` for ros2aria or p2os2
     node.goals_only: false            # true: only publish goal_pose (drive with Nav2)
     node.sensor_timeout: 0.5          # [s]

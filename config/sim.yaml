@@ -30,9 +30,9 @@ fake_robot:
     sim.seed: 0
     sim.dt: 0.05                      # integration step [s]
     sim.scan_rate: 10.0               # [Hz]
-    odometry_noise.translation_per_m: 0.03
-    odometry_noise.rotation_per_m: 0.01
-    odometry_noise.rotation_per_rad: 0.03
+    odometry_noise.translation_per_m: 0.02
+    odometry_noise.rotation_per_m: 0.005
+    odometry_noise.rotation_per_rad: 0.01
 
 explorer:
   ros__parameters:

@@ -69,6 +69,9 @@ PATH_COMFORT_CLEARANCE = 0.25
 START_RELAX = 0.6
 # Localization needs at least this share of the scan's points on cells the map knows.
 MIN_KNOWN_SHARE = 0.3
+# A direction whose normal information is below this share of the largest is not pinned down
+# by the scan (a corridor's length): localization leaves the position along it alone.
+DEGENERATE_RATIO = 0.1
 
 
 @dataclasses.dataclass
@@ -142,6 +145,10 @@ class Explorer:
         self._pose_cache: dict[int, NDArray[np.float64]] | None = None
         self._traversable_cache: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
         self._occupied_cache: dict[int, NDArray[np.float64]] = {}
+        self._states_cache: dict[int, NDArray[np.int8]] = {}
+        # the frontier cell (2,) each child stands for, in its parent's frame [m]: eq. 5 is
+        # evaluated there, since the node itself stands off inside free space
+        self._frontier_points: dict[int, NDArray[np.float64]] = {}
         self._strategy = (
             None if self.config.explore.strategy == 'nearest'
             else get_strategy(self.config.explore.strategy)
@@ -472,6 +479,7 @@ class Explorer:
                 node, pose, float(d_cells) * grid.resolution, float(group.size_m)
             )
             children.append((child, cell))
+            self._frontier_points[child] = np.asarray(group.middle, dtype=float)
             existing = np.vstack([existing.reshape(-1, 2), rep[None, :]])
         self._add_sibling_edges(node, children, traversable, grid.resolution)
         self._pose_cache = None
@@ -527,23 +535,45 @@ class Explorer:
 
     # ------------------------------------------------------------------ known children (eq. 5)
 
-    def _mark_known_in(self, grid: LocalGrid, grid_in_root: NDArray[np.float64]) -> None:
-        """Mark unexplored nodes lying in known free space of ``grid`` (its frame given)."""
-        cfg = self.config
+    def _frontier_point(self, node: int) -> NDArray[np.float64]:
+        """The root-frame position (2,) of the frontier a node stands for (its own if none)."""
         poses = self._poses()
-        states = None
+        parent = self.tree.nodes[node].parent
+        if node in self._frontier_points and parent is not None and parent in poses:
+            return transform_points(poses[parent], self._frontier_points[node])[0]
+        return poses[node][:2]
+
+    def _is_known(
+        self, node: int, grid: LocalGrid, grid_in_root: NDArray[np.float64],
+        states: NDArray[np.int8],
+    ) -> bool:
+        """Eq. 5: the node's frontier cell is free on ``grid`` and the window's entropy is low."""
+        xy = transform_points(inverse(grid_in_root), self._frontier_point(node))
+        cell = grid.world_to_cell(xy)[0]
+        if not grid.inside(cell[None, :])[0] or states[cell[0], cell[1]] != FREE:
+            return False
+        h = grid.window_entropy(cell, self.config.known.entropy_window)  # eq. 5
+        return h < self.config.known.entropy_limit
+
+    def _mark_known_in(self, grid: LocalGrid, grid_in_root: NDArray[np.float64]) -> None:
+        """Mark the unexplored nodes that ``grid`` (its frame given) shows known (eq. 5)."""
+        cfg = self.config
+        states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
         for nid in self.tree.unexplored_nodes():
-            xy = relative(grid_in_root, poses[nid])[:2]
-            cell = grid.world_to_cell(xy[None, :])[0]
-            if not grid.inside(cell[None, :])[0]:
-                continue
-            if states is None:
-                states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
-            if states[cell[0], cell[1]] != FREE:
-                continue
-            h = grid.window_entropy(cell, cfg.known.entropy_window)  # eq. 5
-            if h < cfg.known.entropy_limit:
+            if self._is_known(nid, grid, grid_in_root, states):
                 self.tree.mark_explored(nid, 'known')
+
+    def _known_on_any_map(self, node: int) -> bool:
+        """Eq. 5 on every local map: a target another map already shows known is not visited."""
+        cfg = self.config
+        for mid, rec in self.tree.maps.items():
+            if mid not in self._states_cache:
+                self._states_cache[mid] = rec.grid.states(
+                    cfg.grid.free_probability, cfg.grid.occupied_probability
+                )
+            if self._is_known(node, rec.grid, self._map_in_root(mid), self._states_cache[mid]):
+                return True
+        return False
 
     # ------------------------------------------------------------------ loop closing (§3.2)
 
@@ -605,7 +635,8 @@ class Explorer:
             LOG.info('match rejected: %.2f m, %.2f rad from the estimate',
                      np.hypot(off[0], off[1]), off[2])
             return None
-        return result
+        pinned = constrained_correction(guess, np.asarray(result.transform, dtype=float), cloud)
+        return dataclasses.replace(result, transform=pinned)
 
     def _detect_accidental(self, node: int, prev: int | None) -> LoopClosure | None:
         """Accidental loop closing: histogram candidates (eqs. 1, 2), ICP and ratio (eq. 3)."""
@@ -712,6 +743,7 @@ class Explorer:
         for mid in map_ids:
             self._traversable_cache.pop(mid, None)
             self._occupied_cache.pop(mid, None)
+            self._states_cache.pop(mid, None)
         new_id = self.tree.merge_maps(map_ids, grid, on_map)
         self._mark_known_in(grid, base_in_root)
         LOG.debug('merged maps %s into map %d (%d nodes)', map_ids, new_id, len(on_map))
@@ -768,6 +800,9 @@ class Explorer:
         while True:
             distances = self.tree.travel_distances(self._current)
             choice = self._strategy(self.tree, self._current, distances)
+            if choice is not None and not choice.revisit and self._known_on_any_map(choice.node):
+                self.tree.mark_explored(choice.node, 'known')
+                continue
             if choice is None:
                 self.complete = True
                 self._target = None
@@ -1028,6 +1063,30 @@ class _Cluster:
     cells_xy: NDArray[np.float64]  # (K, 2) [m]
     size_m: float
     centroid: NDArray[np.float64]  # (2,) [m]
+
+
+def constrained_correction(
+    est: NDArray[np.float64], matched: NDArray[np.float64], cloud: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Apply a match's correction of ``est`` only along the directions the scan pins down.
+
+    In a corridor a scan constrains the position across it but not along it, and ICP's answer
+    along it is noise (or the pull of the range limit's edge). The translation correction is
+    split on the eigenvectors of the scan's normal information (``normal_information``) and the
+    part along a direction with less than ``DEGENERATE_RATIO`` of the largest eigenvalue is
+    dropped; the heading correction is kept (walls pin the heading).
+    """
+    info = sm.normal_information(cloud)
+    vals, vecs = np.linalg.eigh(info)
+    if vals[-1] <= 0:
+        return est
+    # the correction in the robot frame, where the scan's normals are
+    delta = transform_points(inverse(est), matched[None, :2])[0]
+    pinned = [i for i in range(2) if vals[i] >= DEGENERATE_RATIO * vals[-1]]
+    kept = sum((vecs[:, i] @ delta) * vecs[:, i] for i in pinned)
+    corrected = compose(est, np.array([kept[0], kept[1], 0.0]))
+    corrected[2] = matched[2]
+    return corrected
 
 
 def _end_heading(points: NDArray[np.float64]) -> float:

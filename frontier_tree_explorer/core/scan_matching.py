@@ -494,3 +494,23 @@ def refine_pose(
         candidates_tried=1,
         rmse=_rmse(tree, moved, correspondence_distance),
     )
+
+
+def normal_information(points: ArrayLike, neighbours: int = 6) -> FloatArray:
+    """Return the ``(2, 2)`` mean of ``n n^T`` over the surface normals ``n`` of ``(N, 2)`` points.
+
+    Each normal is perpendicular to the principal direction of the point and its nearest
+    neighbours. Its eigenvalues say how well a match pins each direction: in a corridor every
+    normal points across it, the eigenvalue along the corridor is near 0, and a point-to-point
+    match slides along it freely.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    k = min(neighbours, len(pts))
+    if k < 3:
+        return np.zeros((2, 2))
+    _, idx = cKDTree(pts).query(pts, k=k)
+    local = pts[idx] - pts[idx].mean(axis=1, keepdims=True)  # (N, k, 2)
+    scatter = np.einsum('nki,nkj->nij', local, local)
+    _, vecs = np.linalg.eigh(scatter)  # ascending: column 0 is the normal
+    normals = vecs[:, :, 0]
+    return normals.T @ normals / len(pts)
