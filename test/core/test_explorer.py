@@ -1,0 +1,86 @@
+"""The Explorer facade on hand-built scans, and its localization safeguards."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from frontier_tree_explorer.core.config import ExplorerConfig
+from frontier_tree_explorer.core.explorer import Explorer, Observation, constrained_correction
+
+
+def _room_cloud(width: float = 6.0, height: float = 4.0, step: float = 0.02) -> np.ndarray:
+    """Points on the walls of a closed ``width x height`` room centred on the robot [m]."""
+    xs = np.arange(-width / 2, width / 2, step)
+    ys = np.arange(-height / 2, height / 2, step)
+    return np.vstack([
+        np.column_stack([xs, np.full_like(xs, -height / 2)]),
+        np.column_stack([xs, np.full_like(xs, height / 2)]),
+        np.column_stack([np.full_like(ys, -width / 2), ys]),
+        np.column_stack([np.full_like(ys, width / 2), ys]),
+    ])
+
+
+def test_a_closed_room_seen_whole_is_complete_at_once() -> None:
+    explorer = Explorer(ExplorerConfig())
+    decision = explorer.step(Observation(_room_cloud(), np.zeros((0, 2)), np.zeros(3)))
+    assert decision.complete
+    assert explorer.stats()['nodes'] == 1
+    assert explorer.stats()['local_maps'] == 1
+
+
+def test_an_open_side_gives_a_child_and_a_path_to_it() -> None:
+    cloud = _room_cloud()
+    open_side = cloud[:, 0] > 2.9  # drop the east wall: free beams out to 8 m there
+    angles = np.linspace(-0.5, 0.5, 60)
+    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    explorer = Explorer(ExplorerConfig())
+    decision = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    assert not decision.complete
+    target = decision.target_node
+    assert target is not None and explorer.tree.nodes[target].parent == 0
+    goal = decision.goal_pose
+    assert goal is not None and goal[0] > 2.5  # toward the open side
+    assert np.hypot(*decision.path[0]) < 0.1  # the path starts at the robot
+    assert np.hypot(*(decision.path[-1] - goal[:2])) < 0.1
+
+
+def test_path_is_in_the_odometry_frame() -> None:
+    cloud = _room_cloud()
+    open_side = cloud[:, 0] > 2.9
+    angles = np.linspace(-0.5, 0.5, 60)
+    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    odom = np.array([10.0, -5.0, np.pi / 2])
+    explorer = Explorer(ExplorerConfig())
+    decision = explorer.step(Observation(cloud[~open_side], free_ends, odom))
+    # the open side is the robot's +x, i.e. odometry +y
+    assert decision.path[0] == pytest.approx(odom[:2], abs=0.1)
+    assert decision.goal_pose[1] > odom[1] + 2.5
+
+
+def test_corridor_correction_keeps_the_position_along_the_corridor() -> None:
+    xs = np.arange(-7.0, 7.0, 0.05)
+    corridor = np.vstack([np.column_stack([xs, np.full_like(xs, 1.5)]),
+                          np.column_stack([xs, np.full_like(xs, -1.5)])])
+    est = np.array([2.0, 0.1, 0.0])
+    matched = np.array([1.6, 0.0, 0.02])  # slid 0.4 m along, 0.1 m across
+    out = constrained_correction(est, matched, corridor)
+    assert out[0] == pytest.approx(2.0, abs=1e-6)  # along: kept from the estimate
+    assert out[1] == pytest.approx(0.0, abs=1e-6)  # across: corrected
+    assert out[2] == pytest.approx(0.02)
+    # in a room both directions are pinned: the match is taken whole
+    room = constrained_correction(est, matched, _room_cloud())
+    assert room == pytest.approx(matched, abs=1e-6)
+
+
+def test_report_unreachable_marks_the_target() -> None:
+    cloud = _room_cloud()
+    open_side = cloud[:, 0] > 2.9
+    angles = np.linspace(-0.5, 0.5, 60)
+    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    explorer = Explorer(ExplorerConfig())
+    decision = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    explorer.report_unreachable()
+    node = explorer.tree.nodes[decision.target_node]
+    assert node.explored and node.explored_reason == 'unreachable'
+    assert explorer.stats()['unreachable_targets'] == 1
