@@ -67,6 +67,12 @@ PASSIVE_ARRIVAL_DISTANCE = 1.0
 PATH_COMFORT_CLEARANCE = 0.25
 # Around the robot, a path may use every cell where the robot's body fits (relax_around) [m].
 START_RELAX = 0.6
+# Before declaring completion the explorer looks for frontiers left on the merged maps at most
+# this many times (final_sweep): the tree alone can lose one to a drifted or unreachable node.
+MAX_FINAL_SWEEPS = 5
+# A target the robot was blocked on is tried again this many times (from the relocalized pose)
+# before it is marked unreachable: a bump is more often drift than a wall in the way.
+BLOCKED_RETRIES = 1
 # Localization needs at least this share of the scan's points on cells the map knows.
 MIN_KNOWN_SHARE = 0.3
 # A direction whose normal information is below this share of the largest is not pinned down
@@ -142,6 +148,8 @@ class Explorer:
         self._planned_length = 0.0
         self._plan_points: NDArray[np.float64] | None = None  # (K, 2), current node frame
         self._blocked = False
+        self._blocked_attempts: dict[int, int] = {}
+        self._sweeps = 0
         self._pose_cache: dict[int, NDArray[np.float64]] | None = None
         self._traversable_cache: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
         self._occupied_cache: dict[int, NDArray[np.float64]] = {}
@@ -204,12 +212,13 @@ class Explorer:
             return
         if self._target is not None:
             target = self._target.node
-            if not self._target.revisit:
+            self._blocked_attempts[target] = self._blocked_attempts.get(target, 0) + 1
+            if self._target.revisit:
+                self.tree.mark_induced_attempt(target)
+            elif self._blocked_attempts[target] > BLOCKED_RETRIES:
                 self.tree.mark_explored(target, 'unreachable')
                 self.unreachable_targets += 1
                 LOG.info('node %d marked unreachable (blocked on approach)', target)
-            else:
-                self.tree.mark_induced_attempt(target)
         self._blocked = True
 
     def node_poses(self) -> dict[int, NDArray[np.float64]]:
@@ -803,6 +812,13 @@ class Explorer:
             if choice is not None and not choice.revisit and self._known_on_any_map(choice.node):
                 self.tree.mark_explored(choice.node, 'known')
                 continue
+            if choice is None and self._sweeps < MAX_FINAL_SWEEPS:
+                self._sweeps += 1
+                swept = self._final_sweep()
+                new_nodes = new_nodes + swept
+                if swept:
+                    continue
+                self._sweeps = MAX_FINAL_SWEEPS
             if choice is None:
                 self.complete = True
                 self._target = None
@@ -848,6 +864,60 @@ class Explorer:
             current_node=self._current, new_nodes=new_nodes or [], loop_closure=closure,
             decision_time_ms=1e3 * (time.perf_counter() - t0),
         )
+
+    def _final_sweep(self) -> list[int]:
+        """Register the frontiers still reachable on the merged maps as new nodes.
+
+        The tree's own rule can end an exploration with frontiers left: a frontier node marked
+        unreachable after drift, or known on a map that was merged with a pose error. Before
+        saying "complete", the frontiers of the global map (every local map in the root frame)
+        that the robot can reach and that lie away from unreachable nodes become children of
+        the nearest visited node. Returns their ids (empty: nothing left).
+        """
+        cfg = self.config
+        grid = self.global_map()
+        states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
+        radius = cfg.robot.radius + cfg.robot.inflation_margin
+        traversable = planning.inflate(states, grid.resolution, radius)
+        strict = planning.inflate(states, grid.resolution, radius, unknown_is_obstacle=True)
+        poses = self._poses()
+        here = compose(poses[self._current], self._robot_in_node)
+        robot_cell = grid.world_to_cell(here[None, :2])[0]
+        if not grid.inside(robot_cell[None, :])[0]:
+            return []
+        reach_cells = int(math.ceil(radius / grid.resolution)) + 1
+        reachable = fr.reachable_region(traversable, robot_cell, reach_cells)
+        component = fr.robot_component(strict, robot_cell)
+        mask = fr.frontier_cells(states, reachable)
+        blocked = [poses[n][:2] for n, node in self.tree.nodes.items()
+                   if node.explored_reason == 'unreachable']
+        visited = [n for n, node in self.tree.nodes.items() if node.visited]
+        reach = np.argwhere(component)
+        new: list[int] = []
+        for cells in connected_groups(mask):
+            if len(cells) < cfg.frontier.min_group_cells or not len(reach):
+                continue
+            middle = cells[np.argmin(np.hypot(*(cells - cells.mean(axis=0)).T))]
+            rep_cell = reach[np.argmin(np.hypot(*(reach - middle).T))]
+            rep = grid.cell_to_world(rep_cell[None, :])[0]
+            if np.hypot(*(rep - grid.cell_to_world(middle[None, :])[0])) > 1.5:
+                continue  # no standing place near this frontier
+            near_blocked = np.hypot(*(np.array(blocked).reshape(-1, 2) - rep).T)
+            if near_blocked.size and near_blocked.min() < DUPLICATE_NODE_DISTANCE:
+                continue
+            parent = min(visited, key=lambda n: float(np.hypot(*(poses[n][:2] - rep))))
+            local = transform_points(inverse(poses[parent]), rep)[0]
+            pose = np.array([local[0], local[1], math.atan2(local[1], local[0])])
+            size_m = len(cells) * grid.resolution
+            child = self.tree.add_child(parent, pose, float(np.hypot(*local)), size_m)
+            self._frontier_points[child] = transform_points(
+                inverse(poses[parent]), grid.cell_to_world(middle[None, :])
+            )[0]
+            new.append(child)
+        if new:
+            self._pose_cache = None
+            LOG.info('final sweep: %d frontiers left on the merged maps', len(new))
+        return new
 
     def _plan_to(self, target: int) -> _Plan | None:
         """Plan from the robot to ``target`` over the local maps along the tree's edges."""
@@ -992,10 +1062,8 @@ class _NearestFrontier:
         reach_cells = int(math.ceil(radius / grid.resolution)) + 1
         reachable = fr.reachable_region(traversable, robot_cell, reach_cells)
         mask = fr.frontier_cells(states, reachable)
-        labels, count = ndimage.label(mask, structure=np.ones((3, 3)))
         groups = []
-        for idx in range(1, count + 1):
-            cells = np.argwhere(labels == idx)
+        for cells in connected_groups(mask):
             xy = grid.cell_to_world(cells)
             groups.append(_Cluster(xy, len(cells) * grid.resolution, xy.mean(axis=0)))
         field = planning.distance_field(traversable, robot_cell)
@@ -1063,6 +1131,15 @@ class _Cluster:
     cells_xy: NDArray[np.float64]  # (K, 2) [m]
     size_m: float
     centroid: NDArray[np.float64]  # (2,) [m]
+
+
+def connected_groups(mask: NDArray[np.bool_]) -> list[NDArray[np.int64]]:
+    """The ``(K, 2)`` cells of each 8-connected group of ``mask`` (one labelling, one sort)."""
+    labels, count = ndimage.label(mask, structure=np.ones((3, 3)))
+    cells = np.argwhere(labels > 0)
+    order = np.argsort(labels[cells[:, 0], cells[:, 1]], kind='stable')
+    sizes = np.bincount(labels[cells[:, 0], cells[:, 1]], minlength=count + 1)[1:]
+    return np.split(cells[order], np.cumsum(sizes)[:-1]) if count else []
 
 
 def constrained_correction(

@@ -145,18 +145,25 @@ def _follow_with_tracking(
     path: NDArray[np.float64],
     true_path: list[NDArray[np.float64]],
 ) -> bool:
-    """Drive ``path`` (odometry frame) piece by piece, localizing between pieces."""
-    remaining = path
+    """Drive ``path`` (odometry frame) piece by piece, localizing between pieces.
+
+    ``Explorer.track`` returns the whole plan re-expressed in the odometry frame; the robot goes
+    on from the waypoint it has reached (``done`` counts them), so every piece moves it forward.
+    """
+    current = path
+    done = 0
     while True:
-        piece, rest = split_path(remaining, TRACK_EVERY)
+        piece, rest = split_path(current[done:], TRACK_EVERY)
         follow = sim.follow_path(piece, max_time=MAX_LEG_TIME)
         true_path.append(sim.true_pose[:2].copy())
         if follow.blocked or not follow.reached:
             return False
         if len(rest) == 0:
             return True
+        done += len(piece) - 1
         corrected = explorer.track(observe(sim, config))
-        remaining = rest if corrected is None else remaining_path(corrected, sim.odom_pose[:2])
+        if corrected is not None and len(corrected) == len(current):
+            current = corrected
 
 
 def split_path(
@@ -164,20 +171,14 @@ def split_path(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Split ``(K, 2)`` waypoints after ``length`` [m] of arc: ``(piece, rest)``.
 
-    The piece ends at the first waypoint past ``length``; ``rest`` starts there (empty when
-    the piece is the whole path).
+    The piece ends at the first waypoint past ``length`` (and has at least two waypoints);
+    ``rest`` starts there (empty when the piece is the whole path).
     """
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
-    k = int(np.searchsorted(arc, length))
+    k = max(int(np.searchsorted(arc, length)), 1)
     if k >= len(path) - 1:
         return path, path[:0]
     return path[: k + 1], path[k:]
-
-
-def remaining_path(path: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Return ``path`` from its waypoint nearest to ``xy`` on."""
-    k = int(np.argmin(np.hypot(*(path - xy).T)))
-    return path[k:]
 
 
 def _coverage(explorer, config, gt, start, reachable) -> float:

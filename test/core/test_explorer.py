@@ -79,8 +79,28 @@ def test_report_unreachable_marks_the_target() -> None:
     angles = np.linspace(-0.5, 0.5, 60)
     free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
     explorer = Explorer(ExplorerConfig())
-    decision = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    obs = Observation(cloud[~open_side], free_ends, np.zeros(3))
+    decision = explorer.step(obs)
+    target = decision.target_node
+    # the first block is retried (from where the robot stands), the second marks the node
     explorer.report_unreachable()
-    node = explorer.tree.nodes[decision.target_node]
+    assert not explorer.tree.nodes[target].explored
+    again = explorer.step(obs)
+    assert again.target_node == target
+    explorer.report_unreachable()
+    node = explorer.tree.nodes[target]
     assert node.explored and node.explored_reason == 'unreachable'
     assert explorer.stats()['unreachable_targets'] == 1
+
+
+def test_connected_groups_splits_a_mask_into_8_connected_groups() -> None:
+    from frontier_tree_explorer.core.explorer import connected_groups
+
+    mask = np.zeros((6, 6), dtype=bool)
+    mask[0, 0:3] = True
+    mask[4, 4] = mask[5, 5] = True  # diagonal neighbours: one group
+    mask[5, 0] = True
+    groups = sorted(connected_groups(mask), key=len)
+    assert [len(g) for g in groups] == [1, 2, 3]
+    assert sorted(map(tuple, groups[1].tolist())) == [(4, 4), (5, 5)]
+    assert connected_groups(np.zeros((3, 3), dtype=bool)) == []

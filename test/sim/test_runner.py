@@ -9,20 +9,21 @@ from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.sim.maps import load_map, start_poses
 from frontier_tree_explorer.sim.runner import (
     SUMMARY_KEYS,
-    remaining_path,
     run_exploration,
     split_path,
 )
 
 
-def test_split_and_remaining_path() -> None:
+def test_split_path() -> None:
     path = np.column_stack([np.arange(0.0, 5.01, 0.5), np.zeros(11)])
     piece, rest = split_path(path, 2.0)
     assert piece[-1] == pytest.approx([2.0, 0.0])
     assert rest[0] == pytest.approx([2.0, 0.0]) and rest[-1] == pytest.approx([5.0, 0.0])
     whole, none = split_path(path, 10.0)
     assert len(whole) == len(path) and len(none) == 0
-    assert remaining_path(path, np.array([3.1, 0.2]))[0] == pytest.approx([3.0, 0.0])
+    # a piece always moves on by at least one waypoint, even with a zero length
+    piece, rest = split_path(path, 0.0)
+    assert len(piece) == 2 and len(rest) == len(path) - 1
 
 
 @pytest.mark.parametrize('strategy', ['bfs', 'dfs', 'nearest'])
