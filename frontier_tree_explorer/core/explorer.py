@@ -1067,6 +1067,7 @@ class _NearestFrontier:
             xy = grid.cell_to_world(cells)
             groups.append(_Cluster(xy, len(cells) * grid.resolution, xy.mean(axis=0)))
         field = planning.distance_field(traversable, robot_cell)
+        graph = None  # built once, on the first query that needs Dijkstra
         while True:
             index = select_nearest_frontier(
                 groups, pose[:2],
@@ -1080,8 +1081,10 @@ class _NearestFrontier:
             goal_cell = self._reachable_goal(groups[index].centroid, grid, field)
             result = None
             if goal_cell is not None:
+                if graph is None:
+                    graph = planning.GridGraph(traversable, cost)
                 result = planning.astar(traversable, robot_cell, goal_cell,
-                                        resolution=grid.resolution, cell_cost=cost)
+                                        resolution=grid.resolution, cell_cost=cost, graph=graph)
             if result is not None and result.found and len(result.cells) > 1:
                 break
             self.blacklist.append(groups[index].centroid)
