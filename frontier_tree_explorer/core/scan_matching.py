@@ -366,6 +366,21 @@ def _rmse(reference_tree: cKDTree, moved: FloatArray, distance: float) -> float:
     return float(np.sqrt(np.mean(dist[good] ** 2))) if np.any(good) else math.nan
 
 
+def _finite_clouds(reference: ArrayLike, current: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """The finite points of both clouds as ``(N, 2)`` arrays; ``ScanMatchError`` if too few."""
+    ref = np.asarray(reference, dtype=float).reshape(-1, 2)
+    cur = np.asarray(current, dtype=float).reshape(-1, 2)
+    ref = ref[np.all(np.isfinite(ref), axis=1)]
+    cur = cur[np.all(np.isfinite(cur), axis=1)]
+    if len(ref) < MIN_POINTS or len(cur) < MIN_POINTS:
+        msg = (
+            f'cannot match clouds of {len(ref)} and {len(cur)} points: '
+            f'need at least {MIN_POINTS} each'
+        )
+        raise ScanMatchError(msg)
+    return ref, cur
+
+
 def match_scans(
     reference: ArrayLike,
     current: ArrayLike,
@@ -389,16 +404,7 @@ def match_scans(
     kiss-icp on ``voxel_pyramid`` [m] and the result with the highest matching ratio (eq. 3, at
     ``correspondence_distance`` [m]) wins. Raises ``ScanMatchError`` for fewer than 10 points.
     """
-    ref = np.asarray(reference, dtype=float).reshape(-1, 2)
-    cur = np.asarray(current, dtype=float).reshape(-1, 2)
-    ref = ref[np.all(np.isfinite(ref), axis=1)]
-    cur = cur[np.all(np.isfinite(cur), axis=1)]
-    if len(ref) < MIN_POINTS or len(cur) < MIN_POINTS:
-        msg = (
-            f'cannot match clouds of {len(ref)} and {len(cur)} points: '
-            f'need at least {MIN_POINTS} each'
-        )
-        raise ScanMatchError(msg)
+    ref, cur = _finite_clouds(reference, current)
     if not voxel_pyramid:
         msg = 'voxel_pyramid must hold at least one voxel size [m]'
         raise ScanMatchError(msg)
@@ -471,16 +477,7 @@ def refine_pose(
     over a few metres): one start, the kiss-icp pyramid, no histogram or translation search.
     ``rotation_guess`` is the guess's heading. Raises ``ScanMatchError`` for fewer than 10 points.
     """
-    ref = np.asarray(reference, dtype=float).reshape(-1, 2)
-    cur = np.asarray(current, dtype=float).reshape(-1, 2)
-    ref = ref[np.all(np.isfinite(ref), axis=1)]
-    cur = cur[np.all(np.isfinite(cur), axis=1)]
-    if len(ref) < MIN_POINTS or len(cur) < MIN_POINTS:
-        msg = (
-            f'cannot match clouds of {len(ref)} and {len(cur)} points: '
-            f'need at least {MIN_POINTS} each'
-        )
-        raise ScanMatchError(msg)
+    ref, cur = _finite_clouds(reference, current)
     guess = np.asarray(initial_guess, dtype=float).reshape(3)
     pyramid = _Pyramid(ref, voxel_pyramid)
     pose = pyramid.align(pyramid.sources(cur), guess, slice(0, None))

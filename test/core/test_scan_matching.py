@@ -18,6 +18,8 @@ from frontier_tree_explorer.core.scan_matching import (
     direction_histogram,
     match_scans,
     matching_ratio,
+    normal_information,
+    refine_pose,
     search_histograms,
     similarity,
 )
@@ -283,3 +285,32 @@ def test_real_consecutive_pairs_agree_with_poses(path, gap):
     errs = np.array(errs)
     assert np.median(errs[:, 0]) < 0.05
     assert np.median(errs[:, 1]) < math.radians(1.0)
+
+
+# ------------------------------------------------------------------------------------------
+# Localization helpers: ICP from a guess, and how well a scan pins each direction
+
+
+def test_refine_pose_recovers_a_small_offset_from_the_guess():
+    segs = room_segments()
+    ref_pose = np.array([3.0, 3.0, 0.0])
+    cur_pose = np.array([3.25, 2.85, 0.06])
+    reference = raycast(segs, ref_pose)
+    current = raycast(segs, cur_pose)
+    truth = relative(ref_pose, cur_pose)
+    result = refine_pose(reference, current, np.zeros(3))
+    assert np.hypot(*(result.transform[:2] - truth[:2])) < 0.02
+    assert abs(wrap_angle(result.transform[2] - truth[2])) < math.radians(0.5)
+    assert result.matching_ratio > 0.9
+    with pytest.raises(ScanMatchError):
+        refine_pose(reference[:5], current, np.zeros(3))
+
+
+def test_normal_information_of_a_corridor_and_of_a_room():
+    xs = np.arange(-6.0, 6.0, 0.05)
+    corridor = np.vstack([np.c_[xs, np.full_like(xs, 1.0)], np.c_[xs, np.full_like(xs, -1.0)]])
+    vals, vecs = np.linalg.eigh(normal_information(corridor))
+    assert vals[0] < 1e-6 * vals[1]  # nothing pins the position along x
+    assert abs(vecs[0, 0]) == pytest.approx(1.0, abs=1e-6)
+    room_vals = np.linalg.eigvalsh(normal_information(raycast(room_segments(), [3.0, 3.0, 0.0])))
+    assert room_vals[0] > 0.2 * room_vals[1]
