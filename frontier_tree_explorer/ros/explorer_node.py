@@ -48,19 +48,15 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import OccupancyGrid, Odometry
 from nav_msgs.msg import Path as PathMsg
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -79,6 +75,7 @@ from frontier_tree_explorer.core.scan import (
     scan_to_points,
 )
 from frontier_tree_explorer.ros import conversions as cv
+from frontier_tree_explorer.ros.lifecycle import spin_node
 from frontier_tree_explorer.ros.markers import tree_marker_array, tree_record, tree_view
 from frontier_tree_explorer.ros.params import add_validation_callback, declare_config
 
@@ -669,31 +666,11 @@ class ExplorerNode(Node):
             self.send_velocity(0.0, 0.0)
 
 
-def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
 def main(args=None) -> int:
     """Run the explorer node until interrupted; exit code 2 when a parameter is refused."""
-    # our own signal handling: rclpy's handler would shut the context down before the final
-    # zero-velocity command could be sent
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    node = None
-    code = 0
-    try:
-        node = ExplorerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ConfigError:
-        code = 2  # logged by the node, naming the value
-    finally:
-        if node is not None:
-            node.shutdown_stop()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return spin_node(
+        ExplorerNode, refused=(ConfigError,), on_stop=ExplorerNode.shutdown_stop, args=args
+    )
 
 
 if __name__ == '__main__':

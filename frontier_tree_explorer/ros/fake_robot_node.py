@@ -22,22 +22,20 @@ of simulated time stops the robot.
 from __future__ import annotations
 
 import math
-import signal
 import time
 
 import rclpy
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 
 from frontier_tree_explorer.core.errors import ConfigError, FrontierTreeError
 from frontier_tree_explorer.ros import conversions as cv
+from frontier_tree_explorer.ros.lifecycle import spin_node
 from frontier_tree_explorer.ros.params import declare_config
 from frontier_tree_explorer.sim.maps import load_map, start_poses
 from frontier_tree_explorer.sim.world import Simulator
@@ -186,29 +184,9 @@ class FakeRobotNode(Node):
                 pub.publish(msg)
 
 
-def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
 def main(args=None) -> int:
-    """Run the fake robot until interrupted (SIGINT or SIGTERM)."""
-    # our own signal handling: rclpy's would shut the context down before we could stop cleanly
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    node = None
-    code = 0
-    try:
-        node = FakeRobotNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ConfigError, FrontierTreeError):
-        code = 2  # already logged by the node
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    """Run the fake robot until interrupted (SIGINT or SIGTERM); 2 on a refused parameter."""
+    return spin_node(FakeRobotNode, refused=(ConfigError, FrontierTreeError), args=args)
 
 
 if __name__ == '__main__':
