@@ -402,6 +402,11 @@ class Explorer:
         cov = edge_covariance(est, distance, abs(float(est[2])), self.config.odometry_noise)
         self.tree.add_actual_edge(prev, node, distance, est, cov)
         self._visit_new(node, obs, cloud)
+        parent = self.tree.nodes[node].parent
+        if parent is not None:
+            # a child visited off its parent's map opens the parent's loop again: BFS may go
+            # back to close it once more (select_bfs allows one induced attempt per opening)
+            self.tree.nodes[parent].induced_attempts = 0
         new_nodes = self._register_frontiers(node, prev)
         closure = self._detect_accidental(node, prev)
         if closure is not None:
