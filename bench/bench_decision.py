@@ -25,7 +25,6 @@ import argparse
 import math
 import statistics
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -38,10 +37,12 @@ from frontier_tree_explorer.core.config import ExplorerConfig  # noqa: E402
 from frontier_tree_explorer.core.strategies import select_bfs, select_dfs  # noqa: E402
 from frontier_tree_explorer.core.tree import FrontierTree  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_perception import median_ms  # noqa: E402  (one timing helper for both benches)
+
 SIZES = (50, 100, 200, 1000)
 TARGET_MS_AT_100 = 50.0
 TARGET_RTF = 100.0
-WARMUP = 2
 NODE_BINS = (0, 25, 50, 100, 200, 400, 1000, 10**9)
 
 
@@ -87,18 +88,6 @@ def decision(tree: FrontierTree, current: int, strategy: Callable[..., Any]) -> 
     if choice is not None:
         tree.shortest_travel(current, choice.node)
     return choice
-
-
-def median_ms(fn: Callable[[int], Any], repeat: int) -> float:
-    """Return the median wall time [ms] of ``fn(i)`` over ``repeat`` calls after warm-up."""
-    for i in range(WARMUP):
-        fn(i)
-    times = []
-    for i in range(repeat):
-        t0 = time.perf_counter()
-        fn(i)
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
 
 
 def tree_decisions(sizes: tuple[int, ...], repeat: int = 30) -> dict[str, dict[int, float]]:
