@@ -45,6 +45,12 @@ explorer:
     # explored-known test (eq. 5)
     known.entropy_window: 7           # [cells], odd
     known.entropy_limit: 5.0          # [nats]
+    # final map refinement: pose graph over pairwise matches of nearby nodes (beyond the paper)
+    refine.enabled: true
+    refine.max_pair_distance: 6.0     # match every two visited nodes closer than this [m]
+    refine.min_ratio: 0.6             # accept a pair's match with Cor (eq. 3) above this
+    refine.max_correction_m: 0.3      # ... within this of the current relative pose [m]
+    refine.max_correction_rad: 0.1    # ... and this in heading [rad]
     # odometry noise model (covariance of actual edges)
     odometry_noise.translation_per_m: 0.02
     odometry_noise.rotation_per_m: 0.005

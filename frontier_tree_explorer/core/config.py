@@ -95,6 +95,17 @@ class KnownConfig:
 
 
 @dataclasses.dataclass
+class RefineConfig:
+    """The final map's pose-graph refinement (``core/pose_graph.py``; beyond the paper)."""
+
+    enabled: bool = True  # off: the final map is drawn at the IEKF-corrected poses
+    max_pair_distance: float = 6.0  # match every two visited nodes closer than this [m]
+    min_ratio: float = 0.6  # accept a pair's match with Cor (eq. 3) above this
+    max_correction_m: float = 0.3  # ... within this of the current relative pose [m]
+    max_correction_rad: float = 0.1  # ... and this in heading [rad]
+
+
+@dataclasses.dataclass
 class OdometryNoiseConfig:
     """Odometry noise model: the covariance of actual edges, and the simulator's noise."""
 
@@ -155,6 +166,7 @@ class ExplorerConfig:
     frontier: FrontierConfig = dataclasses.field(default_factory=FrontierConfig)
     loop_closing: LoopClosingConfig = dataclasses.field(default_factory=LoopClosingConfig)
     known: KnownConfig = dataclasses.field(default_factory=KnownConfig)
+    refine: RefineConfig = dataclasses.field(default_factory=RefineConfig)
     odometry_noise: OdometryNoiseConfig = dataclasses.field(default_factory=OdometryNoiseConfig)
     explore: ExploreConfig = dataclasses.field(default_factory=ExploreConfig)
     sim: SimConfig = dataclasses.field(default_factory=SimConfig)
@@ -293,7 +305,8 @@ def validate(cfg: ExplorerConfig) -> None:
         'loop_closing.correspondence_distance', 'loop_closing.max_candidate_distance',
         'loop_closing.max_translation_correction', 'loop_closing.max_rotation_correction',
         'loop_closing.max_tracking_translation', 'loop_closing.max_tracking_rotation',
-        'known.entropy_limit', 'explore.potential_scale', 'sim.scanner_fov_deg',
+        'known.entropy_limit', 'refine.max_pair_distance', 'refine.max_correction_m',
+        'refine.max_correction_rad', 'explore.potential_scale', 'sim.scanner_fov_deg',
         'sim.scanner_max_range', 'sim.dt', 'sim.scan_rate', 'node.sensor_timeout',
         'node.collision_distance', 'node.goal_tolerance', 'node.status_period',
     )
@@ -336,6 +349,8 @@ def validate(cfg: ExplorerConfig) -> None:
         k.entropy_window >= 1 and k.entropy_window % 2 == 1,
         'known.entropy_window', k.entropy_window, 'an odd number of cells >= 1',
     )
+    _require(0 < cfg.refine.min_ratio <= 1, 'refine.min_ratio', cfg.refine.min_ratio,
+             'in (0, 1]')
     for name in ('translation_per_m', 'rotation_per_m', 'rotation_per_rad'):
         value = getattr(cfg.odometry_noise, name)
         _require(value >= 0, f'odometry_noise.{name}', value, '>= 0')

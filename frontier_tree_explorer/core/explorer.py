@@ -28,16 +28,17 @@ import math
 import time
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core import frontiers as fr
-from frontier_tree_explorer.core import planning
+from frontier_tree_explorer.core import planning, pose_graph
 from frontier_tree_explorer.core import scan_matching as sm
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.errors import ScanMatchError
 from frontier_tree_explorer.core.geometry import (
+    as_pose,
     compose,
     inverse,
     relative,
@@ -157,6 +158,13 @@ class Explorer:
         # the frontier cell (2,) each child stands for, in its parent's frame [m]: eq. 5 is
         # evaluated there, since the node itself stands off inside free space
         self._frontier_points: dict[int, NDArray[np.float64]] = {}
+        # each visited node's max-range beam ends (M, 2) in its frame [m] (None: not used)
+        self._free_ends: dict[int, NDArray[np.float64] | None] = {}
+        self._global_cache: tuple[tuple[int, int, int, bool], LocalGrid] | None = None
+        # visited nodes' poses (3,) in the root frame after the final refinement (pose_graph)
+        self._refined: dict[int, NDArray[np.float64]] | None = None
+        # each actual edge (transform, covariance) as made on arrival, before any IEKF update
+        self._arrival_edges: dict[tuple[int, int], tuple[NDArray, NDArray]] = {}
         self._strategy = (
             None if self.config.explore.strategy == 'nearest'
             else get_strategy(self.config.explore.strategy)
@@ -169,8 +177,11 @@ class Explorer:
         """Register the arrival described by ``obs`` and return the next target and path."""
         t0 = time.perf_counter()
         self.steps += 1
+        self._refined = None  # refined for a map drawn before this step: stale now
         if self.steps > self.config.explore.max_steps:
             LOG.warning('stopping: %d decision steps reached', self.config.explore.max_steps)
+            if self._nearest is None:
+                self._refine()
             return self._finish('max_steps', t0, complete=False, obs=obs)
         if self._nearest is not None:
             decision = self._nearest.step(obs, t0)
@@ -225,22 +236,84 @@ class Explorer:
         """Return the estimated pose (3,) of every node in the root node's frame."""
         if self._nearest is not None:
             return self._nearest.goal_poses()
-        return dict(self._poses())
+        return self._final_poses()
 
     def global_map(self) -> LocalGrid:
-        """Return every visited node's local map merged in the root node's frame."""
+        """Return the map of everything seen, in the root node's frame (cropped to known cells).
+
+        Rendered again from every visited node's cloud at the node's pose from the (IEKF-
+        corrected) actual edges, one grid in the root frame: the paper's map after its edges were
+        corrected, without the half-cell jitter that resampling local maps into one frame adds
+        at every wall. Cached until the next step.
+        """
         if self._nearest is not None:
             return self._nearest.grid
-        ids = sorted(self.tree.maps)
-        if len(ids) == 1:
-            only = self.tree.maps[ids[0]].grid
-            return only.transformed(self._map_in_root(ids[0])).crop_to_known()
-        grid = merge_grids(
-            [self.tree.maps[m].grid for m in ids], [self._map_in_root(m) for m in ids],
-            log_odds_min=self.config.grid.log_odds_min,
-            log_odds_max=self.config.grid.log_odds_max,
+        key = (self.steps, len(self.loop_closures), len(self._free_ends), self._refined is None)
+        if self._global_cache is None or self._global_cache[0] != key:
+            self._global_cache = (key, self.render_map().crop_to_known())
+        return self._global_cache[1]
+
+    def render_map(
+        self, root_pose: ArrayLike | None = None, like: LocalGrid | None = None
+    ) -> LocalGrid:
+        """Ray-cast every visited node's cloud into one grid at the nodes' corrected poses.
+
+        ``root_pose`` (3,) places the root node's frame in the output frame (identity when
+        None); ``like`` gives the output lattice (its resolution, origin and shape), else the
+        grid spans every node's sensor range at ``grid.resolution``. Drawing on a given lattice
+        (a ground truth's, for scoring) avoids resampling a map from one lattice to another,
+        which moves walls by up to half a cell.
+        """
+        if self._nearest is not None:
+            return self._nearest.render_map(root_pose, like)
+        place = np.zeros(3) if root_pose is None else as_pose(root_pose)
+        poses = self._final_poses()
+        visited = [n for n in sorted(self._free_ends) if n in poses]
+        return render_scans(
+            [compose(place, poses[n]) for n in visited],
+            [self.tree.nodes[n].cloud for n in visited],
+            [self._free_ends[n] for n in visited],
+            self.config, like,
         )
-        return grid.crop_to_known()
+
+    def _final_poses(self) -> dict[int, NDArray[np.float64]]:
+        """Root-frame poses, the refined ones (``_refine``) in place once exploration ended."""
+        poses = dict(self._poses())
+        if self._refined is not None:
+            poses.update(self._refined)
+        return poses
+
+    def finish_map(self) -> None:
+        """Refine the node poses for the map drawn next (``pose_graph``; ``refine.enabled``).
+
+        Called by the explorer itself when exploration is complete; call it at the end of a
+        replay or before saving a map mid-run. The next ``step`` drops the refinement again.
+        """
+        if self._nearest is None:
+            self._refine()
+
+    def _refine(self) -> None:
+        """Pose-graph refinement of the visited nodes for the final map (``pose_graph``)."""
+        cfg = self.config
+        if not cfg.refine.enabled or self.tree.root is None:
+            return
+        poses = self._poses()
+        clouds = {
+            n: node.cloud for n, node in self.tree.nodes.items()
+            if node.visited and node.cloud is not None and n in poses
+        }
+        constraints = pose_graph.match_constraints(
+            {n: poses[n] for n in clouds}, clouds, cfg.refine,
+            correspondence_distance=cfg.loop_closing.correspondence_distance,
+            voxel_pyramid=cfg.loop_closing.voxel_pyramid,
+        )
+        edges = {
+            (a, b): e for (a, b), e in self._arrival_edges.items() if a in clouds and b in clouds
+        }
+        constraints += pose_graph.edge_constraints(edges)
+        refined = pose_graph.optimize({n: poses[n] for n in clouds}, constraints, self.tree.root)
+        self._refined = refined
+        LOG.info('final map refined over %d constraints', len(constraints))
 
     def map_to_odom(self) -> NDArray[np.float64]:
         """Return the pose (3,) of the root (map) frame in the odometry frame."""
@@ -320,28 +393,45 @@ class Explorer:
     def _localize(
         self, cloud: NDArray[np.float64], est: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """Match ``cloud`` against the current node's local map; the corrected ``est``.
+        """Match ``cloud`` against the local map the robot is on; the corrected ``est``.
 
         ``est`` and the result are robot poses in the current node's frame (``est`` itself when
-        no match is accepted). The reference is the occupied cells of the node's map within
-        sensor range, which after merges holds the walls seen from many nodes: more to match
-        than one node's cloud. No edge is updated: this is localization, not a loop closing.
+        no match is accepted). The map is that of the visited node nearest to the estimate (on
+        a long path it is no longer the current node's), the reference its occupied cells
+        within sensor range, which after merges holds the walls seen from many nodes: more to
+        match than one node's cloud. No edge is updated: this is localization, not a loop
+        closing.
         """
         node = self._current
-        rec = self.tree.map_of(node)
+        poses = self._poses()
+        here_root = compose(poses[node], est)
+        anchor = self._nearest_visited(here_root[:2])
+        rec = self.tree.map_of(anchor)
+        anchor_on_map = rec.poses[anchor]
+        guess = relative(poses[anchor], here_root)  # the robot in the anchor node's frame
         points = self._occupied_points(rec.id)
-        node_on_map = rec.poses[node]
-        here = compose(node_on_map, est)
+        here = compose(anchor_on_map, guess)
         near = np.hypot(*(points - here[:2]).T) < self.config.scan.max_range + 1.0
-        reference = transform_points(inverse(node_on_map), points[near])
-        states = rec.grid.states(self.config.grid.free_probability,
-                                 self.config.grid.occupied_probability)
-        known = (rec.grid, states != UNKNOWN, inverse(node_on_map))
-        result = self._match_points(reference, cloud, est, tracking=True, known=known)
+        if np.count_nonzero(near) < 10:
+            return est
+        reference = transform_points(inverse(anchor_on_map), points[near])
+        if rec.id not in self._states_cache:
+            self._states_cache[rec.id] = rec.grid.states(
+                self.config.grid.free_probability, self.config.grid.occupied_probability
+            )
+        known = (rec.grid, self._states_cache[rec.id] != UNKNOWN, inverse(anchor_on_map))
+        result = self._match_points(reference, cloud, guess, tracking=True, known=known)
         if result is None:
             return est
-        LOG.debug('localized on map %d (ratio %.2f)', rec.id, result.matching_ratio)
-        return np.asarray(result.transform, dtype=float)
+        LOG.debug('localized on map %d at node %d (ratio %.2f)', rec.id, anchor,
+                  result.matching_ratio)
+        return compose(relative(poses[node], poses[anchor]), result.transform)
+
+    def _nearest_visited(self, xy: NDArray[np.float64]) -> int:
+        """The visited node nearest to the root-frame point ``xy`` (2,)."""
+        poses = self._poses()
+        visited = [n for n, rec in self.tree.nodes.items() if rec.visited and n in poses]
+        return min(visited, key=lambda n: float(np.hypot(*(poses[n][:2] - xy))))
 
     def _explained(
         self,
@@ -384,6 +474,7 @@ class Explorer:
             cloud, free_ends, cfg.grid, half_size=cfg.scan.max_range + cfg.grid.margin
         )
         self._grids[node] = grid
+        self._free_ends[node] = None if free_ends is None else np.asarray(free_ends, dtype=float)
         self.tree.mark_visited(node, cloud)
         self.tree.add_map(grid, {node: np.zeros(3)})
         if len(cloud) >= 3:
@@ -401,6 +492,7 @@ class Explorer:
         distance = max(self._planned_length, float(np.hypot(est[0], est[1])))
         cov = edge_covariance(est, distance, abs(float(est[2])), self.config.odometry_noise)
         self.tree.add_actual_edge(prev, node, distance, est, cov)
+        self._arrival_edges[(prev, node)] = (est.copy(), cov.copy())
         self._visit_new(node, obs, cloud)
         parent = self.tree.nodes[node].parent
         if parent is not None:
@@ -827,6 +919,7 @@ class Explorer:
             if choice is None:
                 self.complete = True
                 self._target = None
+                self._refine()
                 return self._finish('complete', t0, complete=True, obs=obs,
                                     closure=closure, new_nodes=new_nodes)
             plan = self._plan_to(choice.node)
@@ -1038,6 +1131,8 @@ class _NearestFrontier:
         self.goals: list[NDArray[np.float64]] = []
         self.unreachable = 0
         self._last_goal: NDArray[np.float64] | None = None
+        # every step's (odometry pose (3,), cloud (N, 2), free ends (M, 2) or None): render_map
+        self._scans: list[tuple[NDArray, NDArray, NDArray | None]] = []
 
     def step(self, obs: Observation, t0: float) -> Decision:
         cfg = self.config
@@ -1046,6 +1141,7 @@ class _NearestFrontier:
             obs.cloud, free_ends, cfg.grid, half_size=cfg.scan.max_range + cfg.grid.margin
         )
         pose = np.asarray(obs.odom_pose, dtype=float)
+        self._scans.append((pose.copy(), np.asarray(obs.cloud, dtype=float), free_ends))
         if self.grid is None:
             self.grid = merge_grids([local], [pose])
         else:
@@ -1126,6 +1222,16 @@ class _NearestFrontier:
     def goal_poses(self) -> dict[int, NDArray[np.float64]]:
         return dict(enumerate(self.goals))
 
+    def render_map(
+        self, root_pose: ArrayLike | None = None, like: LocalGrid | None = None
+    ) -> LocalGrid:
+        """Every step's scan at its odometry pose in one grid (``Explorer.render_map``)."""
+        place = np.zeros(3) if root_pose is None else as_pose(root_pose)
+        return render_scans(
+            [compose(place, p) for p, _, _ in self._scans], [c for _, c, _ in self._scans],
+            [e for _, _, e in self._scans], self.config, like,
+        )
+
     def stats(self) -> dict[str, float | int]:
         return {
             'nodes': len(self.goals), 'active_nodes': len(self.goals),
@@ -1139,6 +1245,42 @@ class _Cluster:
     cells_xy: NDArray[np.float64]  # (K, 2) [m]
     size_m: float
     centroid: NDArray[np.float64]  # (2,) [m]
+
+
+def render_scans(
+    poses: list[NDArray[np.float64]],
+    clouds: list[NDArray[np.float64] | None],
+    free_ends: list[NDArray[np.float64] | None],
+    config: ExplorerConfig,
+    like: LocalGrid | None = None,
+) -> LocalGrid:
+    """Ray-cast clouds taken at ``poses`` (3,) into one grid; the grid.
+
+    ``clouds[i]`` (N, 2) and ``free_ends[i]`` (M, 2) or None are in the frame of ``poses[i]``.
+    ``like`` gives the output lattice (resolution, origin, shape); without it the grid spans
+    every pose's sensor range at ``grid.resolution``. Log-odds as ``LocalGrid.from_scan``.
+    """
+    cfg = config.grid
+    if like is not None:
+        grid = LocalGrid(np.zeros(like.shape, dtype=np.float32), like.resolution,
+                         np.asarray(like.origin, dtype=float).copy())
+    else:
+        xy = np.array([p[:2] for p in poses]).reshape(-1, 2)
+        reach = config.scan.max_range + cfg.margin
+        lo = np.floor((xy.min(axis=0) - reach) / cfg.resolution) * cfg.resolution
+        hi = np.ceil((xy.max(axis=0) + reach) / cfg.resolution) * cfg.resolution
+        cols, rows = np.round((hi - lo) / cfg.resolution).astype(int)
+        grid = LocalGrid(np.zeros((rows, cols), dtype=np.float32), cfg.resolution, lo)
+    for pose, cloud, ends in zip(poses, clouds, free_ends, strict=True):
+        grid.insert_scan(
+            pose[:2],
+            np.zeros((0, 2)) if cloud is None else transform_points(pose, cloud),
+            None if ends is None else transform_points(pose, ends),
+            log_odds_free=cfg.log_odds_free, log_odds_occupied=cfg.log_odds_occupied,
+            log_odds_min=cfg.log_odds_min, log_odds_max=cfg.log_odds_max,
+            hit_depth=0.5 * grid.resolution,
+        )
+    return grid
 
 
 def connected_groups(mask: NDArray[np.bool_]) -> list[NDArray[np.int64]]:

@@ -593,6 +593,7 @@ class ExplorerNode(Node):
         """Write map.pgm/map.yaml, tree.json, map.png and status.json; return the folder."""
         out = Path(out_dir or self.config.node.output_dir).expanduser().resolve()
         out.mkdir(parents=True, exist_ok=True)
+        self.explorer.finish_map()
         grid = self.explorer.global_map()
         # the file says free / occupied where the explorer itself does (its thresholds)
         grid.save_map_server(

@@ -12,8 +12,73 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
+from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN, LocalGrid
-from frontier_tree_explorer.sim.maps import GroundTruthMap
+from frontier_tree_explorer.sim.maps import GroundTruthMap, reachable_free
+from frontier_tree_explorer.sim.world import Simulator
+
+# mappable_free: sensor positions on a coarse lattice over the robot's region [m], then on a fine
+# one within REFINE_DISTANCE of the cells the coarse pass did not see; beams per position
+# (0.25 deg: 3.5 cm apart at 8 m, below the 5 cm cells of most maps)
+COARSE_SPACING = 1.0
+FINE_SPACING = 0.25
+REFINE_DISTANCE = 2.0  # [m]
+VIEWPOINT_BEAMS = 1440
+VIEWPOINTS_PER_CAST = 64  # positions ray-cast together (one vectorised cast_rays call)
+
+
+def mappable_free(
+    gt: GroundTruthMap, start_pose: ArrayLike, config: ExplorerConfig
+) -> NDArray[np.bool_]:
+    """Return the ``(rows, cols)`` free cells a robot starting at ``start_pose`` can map.
+
+    These are the cells coverage is counted on: the free cells of the start's free component
+    (``maps.reachable_free``) that a beam of the scanners' range reaches from somewhere the
+    robot can stand (the start's component of cells with clearance > ``robot.radius``, sampled
+    every ``VIEWPOINT_SPACING``). Free cells no beam can reach (a slit behind a thin wall, the
+    inside of a cupboard seen only through a gap) are not counted: no explorer could map them.
+    """
+    start = np.asarray(start_pose, dtype=float).reshape(3)
+    connected = reachable_free(gt, start[:2], config.robot.radius) & gt.free
+    labels, _ = ndimage.label(gt.clearance() > config.robot.radius)
+    r, c = gt.world_to_cell(start[None, :2])[0]
+    region = np.argwhere(labels == labels[r, c])
+    sim = Simulator(gt, config, start)
+    seen = LocalGrid(np.zeros(gt.shape, dtype=np.float32), gt.resolution,
+                     np.asarray(gt.origin[:2], dtype=float).copy())
+    _look_from(sim, seen, gt.cell_to_world(_on_lattice(region, COARSE_SPACING, gt)), config)
+    unseen = connected & (seen.log_odds >= 0)
+    if unseen.any():
+        near = ndimage.distance_transform_edt(~unseen) * gt.resolution <= REFINE_DISTANCE
+        fine = _on_lattice(region, FINE_SPACING, gt)
+        _look_from(sim, seen, gt.cell_to_world(fine[near[fine[:, 0], fine[:, 1]]]), config)
+    return connected & (seen.log_odds < 0)
+
+
+def _on_lattice(cells: NDArray[np.int64], spacing: float, gt: GroundTruthMap) -> NDArray[np.int64]:
+    """The ``(K, 2)`` cells of ``cells`` on a lattice of ``spacing`` [m]."""
+    step = max(1, int(round(spacing / gt.resolution)))
+    return cells[(cells[:, 0] % step == 0) & (cells[:, 1] % step == 0)]
+
+
+def _look_from(
+    sim: Simulator, seen: LocalGrid, viewpoints: NDArray[np.float64], config: ExplorerConfig
+) -> None:
+    """Mark in ``seen`` (log-odds < 0) every cell a 360 degree scan from ``viewpoints`` crosses."""
+    angles = np.linspace(-np.pi, np.pi, VIEWPOINT_BEAMS, endpoint=False)
+    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    max_range = config.scan.max_range
+    for i in range(0, len(viewpoints), VIEWPOINTS_PER_CAST):
+        batch = viewpoints[i:i + VIEWPOINTS_PER_CAST]
+        ranges = sim.cast_rays(
+            np.repeat(batch, VIEWPOINT_BEAMS, axis=0), np.tile(angles, len(batch)), max_range
+        ).reshape(len(batch), VIEWPOINT_BEAMS)
+        for origin, beam in zip(batch, ranges, strict=True):
+            hit = np.isfinite(beam)
+            ends = origin + np.where(hit, beam, max_range)[:, None] * directions
+            # only the free marks count: a cell any beam passes through is seen
+            seen.insert_scan(origin, ends[hit], ends[~hit], log_odds_free=-1.0,
+                             log_odds_occupied=0.0, log_odds_min=-np.inf, log_odds_max=0.0)
 
 
 def states_on_ground_truth(

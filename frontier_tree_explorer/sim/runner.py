@@ -19,9 +19,10 @@ from numpy.typing import ArrayLike, NDArray
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import Decision, Explorer, Observation
 from frontier_tree_explorer.core.geometry import as_pose, relative, wrap_angle
+from frontier_tree_explorer.core.grid import LocalGrid
 from frontier_tree_explorer.core.scan import PoseInterpolator, merge_scans
 from frontier_tree_explorer.sim import metrics
-from frontier_tree_explorer.sim.maps import GroundTruthMap, reachable_free
+from frontier_tree_explorer.sim.maps import GroundTruthMap
 from frontier_tree_explorer.sim.world import Simulator
 
 LOG = logging.getLogger(__name__)
@@ -52,6 +53,7 @@ class RunResult:
     true_path: NDArray[np.float64]  # (K, 2) the robot's true positions in the world [m]
     coverage_curve: list[tuple[float, float]]  # (travel distance [m], coverage) per step
     start_pose: NDArray[np.float64]  # (3,) true start pose = the map frame in the world
+    node_truth: dict[int, NDArray[np.float64]]  # visited node -> its true pose (3,) in the world
 
 
 def observe(sim: Simulator, config: ExplorerConfig) -> Observation:
@@ -81,7 +83,7 @@ def run_exploration(
     start = as_pose(start_pose)
     sim = Simulator(gt, config, start)
     explorer = Explorer(config)
-    reachable = reachable_free(gt, start[:2], config.robot.radius)
+    reachable = metrics.mappable_free(gt, start, config)
     true_path = [sim.true_pose[:2].copy()]
     true_at_step: dict[int, NDArray[np.float64]] = {}
     node_truth: dict[int, NDArray[np.float64]] = {}
@@ -135,7 +137,7 @@ def run_exploration(
         'sim_time_s': float(sim.time),
         'wall_time_s': time.perf_counter() - wall0,
     }
-    return RunResult(summary, explorer, np.array(true_path), curve, start)
+    return RunResult(summary, explorer, np.array(true_path), curve, start, node_truth)
 
 
 def _follow_with_tracking(
@@ -181,14 +183,21 @@ def split_path(
     return path[: k + 1], path[k:]
 
 
+def _scored_map(explorer: Explorer, gt: GroundTruthMap, start) -> LocalGrid:
+    """The explorer's map drawn on the ground truth's lattice (its frame placed at ``start``)."""
+    return explorer.render_map(start, like=metrics.ground_truth_grid(gt))
+
+
 def _coverage(explorer, config, gt, start, reachable) -> float:
     return float(metrics.coverage(
-        explorer.global_map(), start, gt, reachable, config.grid.free_probability
+        _scored_map(explorer, gt, start), np.zeros(3), gt, reachable, config.grid.free_probability
     ))
 
 
 def _map_iou(explorer, config, gt, start) -> float:
-    return float(metrics.map_iou(explorer.global_map(), start, gt, config.grid.free_probability))
+    return float(metrics.map_iou(
+        _scored_map(explorer, gt, start), np.zeros(3), gt, config.grid.free_probability
+    ))
 
 
 def _node_pose_error(explorer: Explorer, node_truth, start) -> float:

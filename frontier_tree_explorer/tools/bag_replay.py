@@ -395,6 +395,7 @@ def replay(
             f'reading in any scan): {state.skipped} frames skipped'
         )
         raise BagError(msg)
+    explorer.finish_map()
     grid = explorer.global_map()
     grid.save_map_server(out / 'map')
     (out / 'tree.json').write_text(json.dumps(tree_record(explorer), indent=1) + '\n')

@@ -53,6 +53,9 @@ class StandInExplorer:
     def report_unreachable(self):
         self.unreachable += 1
 
+    def finish_map(self):
+        self.finished = getattr(self, 'finished', 0) + 1
+
     def global_map(self):
         return LocalGrid(np.zeros((4, 4), dtype=np.float32), 0.5, np.array([-1.0, -1.0]))
 

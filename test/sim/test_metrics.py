@@ -105,3 +105,27 @@ def test_states_on_ground_truth_outside_is_unknown(gt) -> None:
     assert states[0, 0] == FREE and states[1, 1] == OCCUPIED
     assert states[0, 2] == UNKNOWN and states[2, 0] == UNKNOWN
     assert np.count_nonzero(states != UNKNOWN) == 4
+
+
+def test_mappable_free_leaves_out_a_slit_no_beam_reaches() -> None:
+    """A slit behind a thin wall, joined to the room only diagonally, cannot be seen."""
+    from frontier_tree_explorer.core.config import ExplorerConfig
+    from frontier_tree_explorer.sim.maps import reachable_free
+    from frontier_tree_explorer.sim.metrics import mappable_free
+
+    state = np.full((34, 36), IMAGE_OCCUPIED, dtype=np.int8)
+    state[1:31, 1:31] = IMAGE_FREE  # a 3 x 3 m room; column 31 and row 31 are its walls
+    state[2:31, 32:34] = IMAGE_FREE  # the slit behind the room's 0.1 m wall
+    state[31, 31] = IMAGE_FREE  # links corner cell (30, 30) to slit cell (30, 32) diagonally
+    gt = from_image_state(state, RES)
+    start = np.array([1.5, 1.5, 0.0])
+    cfg = ExplorerConfig()
+    connected = reachable_free(gt, start[:2], cfg.robot.radius) & gt.free
+    mappable = mappable_free(gt, start, cfg)
+    slit = np.zeros(gt.shape, dtype=bool)
+    slit[2:31, 32:34] = True
+    assert connected[slit].all()  # 8-connected through the corner: the old definition counted it
+    assert not mappable[slit].any()
+    room = np.zeros(gt.shape, dtype=bool)
+    room[1:31, 1:31] = True
+    assert mappable[room].all()  # every cell of the room is seen from somewhere

@@ -1,0 +1,174 @@
+"""Map refinement: a pose graph over the visited nodes, solved by least squares.
+
+Beyond the paper. The IEKF (§3.2, ``iekf``) corrects the actual edges around each closed loop,
+but the poses it leaves still carry every edge's odometry and ICP error off the loops: in the
+simulator the nodes of a finished run were 5-10 cm and 0.5 degree (median) off the truth, and a
+map drawn from them shows walls doubled by a cell or two. Before the final map is drawn
+(``Explorer.render_map``), every pair of visited nodes closer than ``refine.max_pair_distance``
+is matched by ICP from its current relative pose (``scan_matching.refine_pose``), and the node
+poses that agree best with all accepted matches and, weakly, with the tree's actual edges are
+found by ``scipy.optimize.least_squares`` with a robust loss, the root held fixed.
+
+A match pins the translation only across the walls it sees: its translational information is
+the second cloud's ``normal_information`` (a corridor's length stays free), so a corridor match
+cannot pull nodes along the corridor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+from scipy.sparse import lil_matrix
+from scipy.spatial import cKDTree
+
+from frontier_tree_explorer.core import scan_matching as sm
+from frontier_tree_explorer.core.config import RefineConfig
+from frontier_tree_explorer.core.errors import ScanMatchError
+from frontier_tree_explorer.core.geometry import relative, wrap_angle
+
+# Standard deviations of a pairwise match along a pinned direction [m] and of its heading [rad].
+MATCH_SIGMA_M = 0.02
+MATCH_SIGMA_RAD = 0.005
+# Added to an actual edge's odometry standard deviations (its covariance can be near 0) [m], [rad].
+EDGE_FLOOR_M = 0.02
+EDGE_FLOOR_RAD = 0.005
+# A direction a match does not pin keeps this share of the information of the best one.
+INFORMATION_FLOOR = 0.01
+# Robust loss scale in standard deviations (scipy's soft_l1): larger residuals count less.
+LOSS_SCALE = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Constraint:
+    """A measured pose ``z`` (3,) of node ``j`` in node ``i``'s frame and its whitening (3, 3)."""
+
+    i: int
+    j: int
+    z: NDArray[np.float64]
+    sqrt_information: NDArray[np.float64]
+
+
+def match_constraints(
+    poses: Mapping[int, NDArray[np.float64]],
+    clouds: Mapping[int, NDArray[np.float64]],
+    config: RefineConfig,
+    *,
+    correspondence_distance: float = 0.1,
+    voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
+) -> list[Constraint]:
+    """Match every pair of nodes closer than ``max_pair_distance``; the accepted constraints.
+
+    ``poses`` (3,) and ``clouds`` (N, 2) (in the node's frame) of the visited nodes. A match is
+    accepted with a matching ratio (eq. 3) of at least ``min_ratio`` within
+    ``max_correction_m`` / ``max_correction_rad`` of the current relative pose.
+    """
+    ids = sorted(n for n in poses if n in clouds and len(clouds[n]) >= 10)
+    if len(ids) < 2:
+        return []
+    xy = np.array([poses[n][:2] for n in ids])
+    pairs = cKDTree(xy).query_pairs(config.max_pair_distance, output_type='ndarray')
+    out = []
+    for a, b in pairs:
+        i, j = ids[a], ids[b]
+        guess = relative(poses[i], poses[j])
+        try:
+            result = sm.refine_pose(
+                clouds[i], clouds[j], guess,
+                correspondence_distance=correspondence_distance, voxel_pyramid=voxel_pyramid,
+            )
+        except ScanMatchError:
+            continue
+        off = relative(guess, result.transform)
+        if (
+            result.matching_ratio < config.min_ratio
+            or np.hypot(off[0], off[1]) > config.max_correction_m
+            or abs(off[2]) > config.max_correction_rad
+        ):
+            continue
+        out.append(Constraint(i, j, np.asarray(result.transform, dtype=float),
+                              _match_whitening(clouds[j])))
+    return out
+
+
+def edge_constraints(
+    edges: Mapping[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64]]],
+) -> list[Constraint]:
+    """The tree's actual edges ``(i, j) -> (transform (3,), covariance (3, 3))`` as constraints.
+
+    The edges as they were made on arrival (odometry corrected by localization), with their
+    odometry covariance (``odometry.edge_covariance``, in ``i``'s frame) plus a floor of
+    ``EDGE_FLOOR_M`` / ``EDGE_FLOOR_RAD``: not the IEKF's corrected edges, whose zero
+    covariance would make each loop's correction final.
+    """
+    out = []
+    floor = np.diag([EDGE_FLOOR_M**2, EDGE_FLOOR_M**2, EDGE_FLOOR_RAD**2])
+    for (i, j), (z, cov) in edges.items():
+        z = np.asarray(z, dtype=float)
+        c, s = np.cos(z[2]), np.sin(z[2])
+        to_j = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # i's axes -> j's axes
+        cov_j = to_j @ (np.asarray(cov, dtype=float) + floor) @ to_j.T
+        out.append(Constraint(i, j, z, np.linalg.inv(np.linalg.cholesky(cov_j))))
+    return out
+
+
+def _match_whitening(cloud: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The (3, 3) whitening of a match: normal information across, heading by its sigma."""
+    info = sm.normal_information(cloud)
+    vals, vecs = np.linalg.eigh(info)
+    top = max(float(vals[-1]), 1e-12)
+    scaled = np.maximum(vals / top, INFORMATION_FLOOR)
+    sqrt_info = (vecs * np.sqrt(scaled)) @ vecs.T / MATCH_SIGMA_M
+    out = np.zeros((3, 3))
+    out[:2, :2] = sqrt_info
+    out[2, 2] = 1.0 / MATCH_SIGMA_RAD
+    return out
+
+
+def optimize(
+    poses: Mapping[int, NDArray[np.float64]],
+    constraints: Sequence[Constraint],
+    fixed: int,
+) -> dict[int, NDArray[np.float64]]:
+    """Return the poses (3,) that minimise the robust whitened residuals; ``fixed`` stays put.
+
+    Residual of a constraint: the error pose ``relative(z, relative(P_i, P_j))`` (in node
+    ``j``'s measured frame, where its cloud's normals are), whitened. Nodes no constraint
+    touches keep their pose.
+    """
+    used = sorted({c.i for c in constraints} | {c.j for c in constraints})
+    free = [n for n in used if n != fixed]
+    out = {n: np.asarray(p, dtype=float).copy() for n, p in poses.items()}
+    if not free or fixed not in poses:
+        return out
+    index = {n: k for k, n in enumerate(free)}
+    x0 = np.concatenate([out[n] for n in free])
+
+    def pose_of(x: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+        return out[n] if n not in index else x[3 * index[n]: 3 * index[n] + 3]
+
+    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        res = np.empty(3 * len(constraints))
+        for k, c in enumerate(constraints):
+            err = relative(c.z, relative(pose_of(x, c.i), pose_of(x, c.j)))
+            err[2] = wrap_angle(err[2])
+            res[3 * k: 3 * k + 3] = c.sqrt_information @ err
+        return res
+
+    sparsity = lil_matrix((3 * len(constraints), 3 * len(free)), dtype=int)
+    for k, c in enumerate(constraints):
+        for n in (c.i, c.j):
+            if n in index:
+                sparsity[3 * k: 3 * k + 3, 3 * index[n]: 3 * index[n] + 3] = 1
+    solution = least_squares(
+        residuals, x0, jac_sparsity=sparsity, loss='soft_l1', f_scale=LOSS_SCALE,
+        method='trf', x_scale='jac', max_nfev=50,
+    )
+    for n in free:
+        pose = solution.x[3 * index[n]: 3 * index[n] + 3].copy()
+        pose[2] = wrap_angle(pose[2])
+        out[n] = pose
+    return out

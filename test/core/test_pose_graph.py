@@ -1,0 +1,110 @@
+"""Tests of core/pose_graph.py: pairwise match constraints and the least-squares refinement."""
+
+from __future__ import annotations
+
+import numpy as np
+from test_scan_matching import raycast, room_segments
+
+from frontier_tree_explorer.core.config import RefineConfig
+from frontier_tree_explorer.core.geometry import compose, relative
+from frontier_tree_explorer.core.pose_graph import (
+    Constraint,
+    edge_constraints,
+    match_constraints,
+    optimize,
+)
+
+TRUE_POSES = {  # in the L-shaped room of test_scan_matching
+    0: np.array([1.5, 1.5, 0.0]),
+    1: np.array([1.5, 4.0, 0.4]),
+    2: np.array([4.5, 6.5, -0.3]),
+    3: np.array([3.0, 6.5, 1.2]),
+    4: np.array([8.0, 2.5, 0.3]),
+    5: np.array([5.0, 3.0, 0.0]),
+}
+
+
+def _scan(segs, pose):
+    with np.errstate(invalid='ignore'):  # beams that hit nothing: inf * cos = nan, dropped
+        return raycast(segs, pose)
+
+
+def _clouds(segs, poses):
+    return {n: _scan(segs, p) for n, p in poses.items()}
+
+
+def _in_root(poses):
+    """The poses in node 0's frame (the explorer's root frame)."""
+    return {n: relative(poses[0], p) for n, p in poses.items()}
+
+
+def _perturbed(poses, rng, sigma_m=0.08, sigma_rad=0.02):
+    out = {0: poses[0].copy()}
+    for n, p in poses.items():
+        if n:
+            out[n] = compose(p, [*rng.normal(0, sigma_m, 2), rng.normal(0, sigma_rad)])
+    return out
+
+
+def _errors(poses, truth):
+    return max(float(np.hypot(*(poses[n][:2] - truth[n][:2]))) for n in truth)
+
+
+def test_refinement_recovers_perturbed_poses_in_a_room():
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(room_segments(), TRUE_POSES)
+    rng = np.random.default_rng(3)
+    start = _perturbed(truth, rng)
+    constraints = match_constraints(start, clouds, RefineConfig())
+    assert len(constraints) >= 8
+    refined = optimize(start, constraints, fixed=0)
+    matched = {c.i for c in constraints} | {c.j for c in constraints}
+    assert matched == {0, 1, 2, 3, 5}  # node 4 sees too little of the others' walls
+    on_graph = {n: truth[n] for n in matched}
+    assert _errors(start, on_graph) > 0.2
+    assert _errors(refined, on_graph) < 0.01
+    np.testing.assert_allclose(refined[0], truth[0])
+    np.testing.assert_allclose(refined[4], start[4])  # unconstrained: left alone
+
+
+def test_far_pairs_and_bad_matches_give_no_constraint():
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(room_segments(), TRUE_POSES)
+    near = match_constraints(truth, clouds, RefineConfig(max_pair_distance=2.6))
+    pairs = {(c.i, c.j) for c in near}
+    assert pairs == {(0, 1), (2, 3)}  # the only nodes closer than 2.6 m
+    # a cloud from somewhere else entirely does not match its neighbour
+    shifted = dict(clouds)
+    shifted[1] = _scan(room_segments(), [8.5, 6.0, 0.0])[:, ::-1]
+    assert {(c.i, c.j) for c in match_constraints(
+        truth, shifted, RefineConfig(max_pair_distance=2.6)
+    )} == {(2, 3)}
+
+
+def test_corridor_match_does_not_move_a_node_along_the_corridor():
+    segs = np.array([[0, 0, 40, 0], [0, 2, 40, 2]], dtype=float)  # a corridor, ends out of range
+    truth = {0: np.array([10.0, 1.0, 0.0]), 1: np.array([13.0, 1.0, 0.0])}
+    clouds = _clouds(segs, truth)
+    start = _in_root(truth)
+    start[1] = start[1] + np.array([0.2, 0.05, 0.0])  # off along and across the corridor
+    constraints = match_constraints(start, clouds, RefineConfig())
+    assert len(constraints) == 1
+    refined = optimize(start, constraints, fixed=0)
+    assert abs(refined[1][1] - 0.0) < 0.01  # across: corrected
+    assert abs(refined[1][0] - 3.2) < 0.05  # along: the scan does not pin it, it stays
+
+
+def test_edges_hold_nodes_without_matches_and_untouched_nodes_stay():
+    poses = {0: np.zeros(3), 1: np.array([1.0, 0.0, 0.0]), 2: np.array([5.0, 5.0, 1.0])}
+    edges = edge_constraints({(0, 1): (np.array([1.1, 0.0, 0.0]), 1e-4 * np.eye(3))})
+    refined = optimize(poses, edges, fixed=0)
+    np.testing.assert_allclose(refined[1], [1.1, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(refined[2], poses[2])
+    np.testing.assert_allclose(refined[0], np.zeros(3))
+
+
+def test_no_constraints_changes_nothing():
+    poses = {0: np.zeros(3), 1: np.array([1.0, 2.0, 0.5])}
+    assert all(np.array_equal(optimize(poses, [], 0)[n], poses[n]) for n in poses)
+    c = Constraint(0, 1, np.zeros(3), np.eye(3))
+    assert set(optimize(poses, [c], 0)) == {0, 1}
