@@ -74,6 +74,10 @@ MAX_FINAL_SWEEPS = 5
 # A target the robot was blocked on is tried again this many times (from the relocalized pose)
 # before it is marked unreachable: a bump is more often drift than a wall in the way.
 BLOCKED_RETRIES = 1
+# After a bump next to an obstacle the robot first backs out this far [m], keeping this much
+# more than its radius from every scan point (planning.escape_point) [m].
+ESCAPE_LENGTH = 0.4
+ESCAPE_MARGIN = 0.03
 # Localization needs at least this share of the scan's points on cells the map knows.
 MIN_KNOWN_SHARE = 0.3
 # A direction whose normal information is below this share of the largest is not pinned down
@@ -190,9 +194,10 @@ class Explorer:
             return decision
         closure, new_nodes = self._register_arrival(obs)
         self._odom_at_step = np.asarray(obs.odom_pose, dtype=float).copy()
+        escape = self._escape(obs) if self._blocked else None
         self._blocked = False
         self.local_maps_per_step.append(len(self.tree.maps))
-        return self._decide(obs, t0, closure, new_nodes)
+        return self._decide(obs, t0, closure, new_nodes, escape)
 
     def track(self, obs: Observation) -> NDArray[np.float64] | None:
         """Localize the moving robot on the nearest visited node; return the corrected path.
@@ -388,10 +393,10 @@ class Explorer:
         Odometry drift is what makes a robot bump into a door frame on a long path; planning again
         from the drifted estimate would bump again.
         """
-        self._robot_in_node = self._localize(cloud, self._robot_in_node)
+        self._robot_in_node = self._localize(cloud, self._robot_in_node, wide=True)
 
     def _localize(
-        self, cloud: NDArray[np.float64], est: NDArray[np.float64]
+        self, cloud: NDArray[np.float64], est: NDArray[np.float64], *, wide: bool = False
     ) -> NDArray[np.float64]:
         """Match ``cloud`` against the local map the robot is on; the corrected ``est``.
 
@@ -400,7 +405,8 @@ class Explorer:
         a long path it is no longer the current node's), the reference its occupied cells
         within sensor range, which after merges holds the walls seen from many nodes: more to
         match than one node's cloud. No edge is updated: this is localization, not a loop
-        closing.
+        closing. ``wide`` (after a bump, when the estimate is in doubt): the search of a loop
+        closing (``match_scans``) within its tolerances, and its matching ratio.
         """
         node = self._current
         poses = self._poses()
@@ -420,7 +426,9 @@ class Explorer:
                 self.config.grid.free_probability, self.config.grid.occupied_probability
             )
         known = (rec.grid, self._states_cache[rec.id] != UNKNOWN, inverse(anchor_on_map))
-        result = self._match_points(reference, cloud, guess, tracking=True, known=known)
+        result = self._match_points(
+            reference, cloud, guess, tracking=not wide, known=known
+        )
         if result is None:
             return est
         LOG.debug('localized on map %d at node %d (ratio %.2f)', rec.id, anchor,
@@ -762,10 +770,19 @@ class Explorer:
         order = [i for i in np.argsort(distances) if distances[i] < lc.max_bhattacharyya]
         best = None
         cloud = self.tree.nodes[node].cloud
+        prev_map = None if prev is None else self.tree.nodes[prev].map_id
         for i in order[: lc.max_candidates]:
             cand = ids[i]
-            result = self._match(cand, cloud, relative(poses[cand], poses[node]))
+            guess = relative(poses[cand], poses[node])
+            result = self._match(cand, cloud, guess)
             if result is None:
+                continue
+            if self.tree.nodes[cand].map_id == prev_map and not self._within_tracking(
+                guess, result.transform
+            ):
+                # The robot localized on this very map on arrival: a large correction against
+                # one of its nodes is a look-alike place (a row of equal rooms), not drift.
+                LOG.info('loop closing with node %d rejected: far off the map it shares', cand)
                 continue
             if best is None or result.matching_ratio > best[1].matching_ratio:
                 best = (cand, result)
@@ -776,6 +793,13 @@ class Explorer:
             'accidental', cand, node, result.transform, result.matching_ratio, self.steps,
             np.zeros(3),
         )
+
+    def _within_tracking(self, guess: NDArray[np.float64], pose: NDArray[np.float64]) -> bool:
+        """Whether ``pose`` lies within the localization tolerances of ``guess``."""
+        lc = self.config.loop_closing
+        off = relative(guess, pose)
+        return bool(np.hypot(off[0], off[1]) <= lc.max_tracking_translation
+                    and abs(off[2]) <= lc.max_tracking_rotation)
 
     def _loop_nodes(self, start: int, end: int) -> list[int]:
         path = self.tree.actual_path(start, end)
@@ -900,8 +924,26 @@ class Explorer:
 
     # ------------------------------------------------------------------ decision (§4)
 
+    def _escape(self, obs: Observation) -> NDArray[np.float64] | None:
+        """After a bump: where (2,) in the current node's frame to back out to first, or None.
+
+        Only when the scan shows the robot inside its inflation margin of an obstacle; the
+        point comes from the scan (``planning.escape_point``), since the pose estimate that
+        led into the wall is what is in doubt.
+        """
+        rc = self.config.robot
+        cloud = np.asarray(obs.cloud, dtype=float).reshape(-1, 2)
+        if not len(cloud) or np.min(np.hypot(*cloud.T)) >= rc.radius + rc.inflation_margin:
+            return None
+        point = planning.escape_point(cloud, rc.radius + ESCAPE_MARGIN, ESCAPE_LENGTH)
+        if point is None:
+            return None
+        LOG.info('blocked next to an obstacle: backing out %.2f m first', ESCAPE_LENGTH)
+        return transform_points(self._robot_in_node, point)[0]
+
     def _decide(
-        self, obs: Observation, t0: float, closure: LoopClosure | None, new_nodes: list[int]
+        self, obs: Observation, t0: float, closure: LoopClosure | None, new_nodes: list[int],
+        escape: NDArray[np.float64] | None = None,
     ) -> Decision:
         while True:
             distances = self.tree.travel_distances(self._current)
@@ -922,7 +964,7 @@ class Explorer:
                 self._refine()
                 return self._finish('complete', t0, complete=True, obs=obs,
                                     closure=closure, new_nodes=new_nodes)
-            plan = self._plan_to(choice.node)
+            plan = self._plan_to(choice.node, escape)
             if plan is not None:
                 break
             if choice.revisit:
@@ -1017,8 +1059,13 @@ class Explorer:
             LOG.info('final sweep: %d frontiers left on the merged maps', len(new))
         return new
 
-    def _plan_to(self, target: int) -> _Plan | None:
-        """Plan from the robot to ``target`` over the local maps along the tree's edges."""
+    def _plan_to(
+        self, target: int, escape: NDArray[np.float64] | None = None
+    ) -> _Plan | None:
+        """Plan from the robot to ``target`` over the local maps along the tree's edges.
+
+        With ``escape`` (2,) (current node's frame) the path first goes straight there.
+        """
         _, route = self.tree.shortest_travel(self._current, target)
         if not route:
             return None
@@ -1026,6 +1073,11 @@ class Explorer:
         here = compose(poses[self._current], self._robot_in_node)[:2]  # root frame
         pieces = [here[None, :]]
         length = 0.0
+        if escape is not None:
+            out = transform_points(poses[self._current], escape)
+            length = float(np.hypot(*(out[0] - here)))
+            pieces.append(out)
+            here = out[0]
         i = 0
         while i < len(route) - 1:
             maps = self._maps_for_hop(route[i], route[i + 1])

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 from scipy.sparse import csgraph, csr_matrix
+from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core.errors import PlanningError
 from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN
@@ -469,3 +470,39 @@ def path_length_m(points: ArrayLike) -> float:
     if len(pts) < 2:
         return 0.0
     return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+
+def escape_point(
+    cloud: ArrayLike,
+    radius: float,
+    length: float = 0.4,
+    directions: int = 72,
+) -> NDArray[np.float64] | None:
+    """Return where (2,) [m] a robot pressed against a wall should back out to, from its scan.
+
+    ``cloud`` (N, 2) is the scan in the robot frame. Among ``directions`` headings, the robot's
+    disc of ``radius`` [m] swept ``length`` [m] straight along it must stay clear of every scan
+    point (a point it already touches may be left behind); of those the end point farthest from
+    the nearest scan point wins. None when no heading is free or the scan is empty. The scan,
+    not the map, decides: after a bump the pose estimate is what is in doubt.
+    """
+    pts = np.asarray(cloud, dtype=float).reshape(-1, 2)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if not len(pts):
+        return None
+    angles = np.linspace(-np.pi, np.pi, directions, endpoint=False)
+    units = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (D, 2)
+    along = pts @ units.T  # (N, D) projection of each point on each heading
+    across = np.abs(pts @ np.stack([-units[:, 1], units[:, 0]], axis=1).T)
+    ahead = (along > 0.0) & (along < length + radius)
+    # a point hits the swept disc if it lies within radius of the segment [0, length]
+    t = np.clip(along, 0.0, length)
+    gap = np.hypot(along - t, across)
+    hits = ahead & (gap < radius)
+    free = ~hits.any(axis=0)
+    if not free.any():
+        return None
+    ends = units * length
+    clearance = cKDTree(pts).query(ends)[0]
+    clearance[~free] = -np.inf
+    return ends[int(np.argmax(clearance))]
