@@ -28,7 +28,7 @@ explorer:
     grid.free_probability: 0.42
     # frontier nodes (polar histogram)
     frontier.bin_width_deg: 5.0       # [deg]
-    frontier.min_group_cells: 16
+    frontier.min_group_cells: 30     # smaller groups (1.5 m) are dropped
     frontier.standoff: 0.5            # [m]
     # loop closing (paper 3.2)
     loop_closing.max_bhattacharyya: 0.12
@@ -57,6 +57,7 @@ explorer:
     odometry_noise.rotation_per_rad: 0.01
     # target selection
     explore.strategy: bfs             # bfs | dfs | nearest
+    explore.bfs_fallback: nearest     # BFS after siblings and the parent: nearest | depth node
     explore.max_steps: 400
     explore.potential_scale: 3.0
     explore.gain_scale: 1.0

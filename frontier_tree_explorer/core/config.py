@@ -19,6 +19,7 @@ import yaml
 from frontier_tree_explorer.core.errors import ConfigError
 
 STRATEGIES = ('bfs', 'dfs', 'nearest')
+BFS_FALLBACKS = ('depth', 'nearest')
 CMD_VEL_TYPES = ('twist', 'twist_stamped')
 
 
@@ -63,7 +64,7 @@ class FrontierConfig:
     """Frontier detection and polar-histogram segmentation into frontier nodes (§3.1)."""
 
     bin_width_deg: float = 5.0  # polar histogram bin [deg]
-    min_group_cells: int = 16  # groups with fewer frontier cells (0.8 m) are dropped
+    min_group_cells: int = 30  # groups with fewer frontier cells (1.5 m) are dropped
     standoff: float = 0.5  # the representative point stands this far inside free space [m]
 
 
@@ -121,6 +122,7 @@ class ExploreConfig:
     """Target selection."""
 
     strategy: str = 'bfs'  # bfs | dfs | nearest
+    bfs_fallback: str = 'nearest'  # BFS rule 3: nearest node | depth (shallowest, DESIGN §2.9)
     max_steps: int = 400  # decision steps before giving up
     potential_scale: float = 3.0  # nearest-frontier cost weight on distance (explore_lite)
     gain_scale: float = 1.0  # nearest-frontier cost weight on frontier size (explore_lite)
@@ -356,6 +358,8 @@ def validate(cfg: ExplorerConfig) -> None:
         _require(value >= 0, f'odometry_noise.{name}', value, '>= 0')
     e = cfg.explore
     _require(e.strategy in STRATEGIES, 'explore.strategy', e.strategy, f'one of {STRATEGIES}')
+    _require(e.bfs_fallback in BFS_FALLBACKS, 'explore.bfs_fallback', e.bfs_fallback,
+             f'one of {BFS_FALLBACKS}')
     _require(e.max_steps >= 1, 'explore.max_steps', e.max_steps, '>= 1')
     _require(e.gain_scale >= 0, 'explore.gain_scale', e.gain_scale, '>= 0')
     _require(

@@ -50,6 +50,7 @@ from frontier_tree_explorer.core.odometry import edge_covariance
 from frontier_tree_explorer.core.strategies import (
     TargetChoice,
     get_strategy,
+    select_bfs,
     select_nearest_frontier,
 )
 from frontier_tree_explorer.core.tree import FrontierTree
@@ -947,7 +948,11 @@ class Explorer:
     ) -> Decision:
         while True:
             distances = self.tree.travel_distances(self._current)
-            choice = self._strategy(self.tree, self._current, distances)
+            if self.config.explore.strategy == 'bfs':
+                choice = select_bfs(self.tree, self._current, distances,
+                                    fallback=self.config.explore.bfs_fallback)
+            else:
+                choice = self._strategy(self.tree, self._current, distances)
             if choice is not None and not choice.revisit and self._known_on_any_map(choice.node):
                 self.tree.mark_explored(choice.node, 'known')
                 continue

@@ -19,6 +19,13 @@ At the current node, in this order:
    children are chosen here only when they are the shallowest unexplored nodes: breadth first, a
    child (depth d + 1) never comes before a sibling or cousin (depth d), which is the paper's
    "siblings before children" order carried through the whole tree.
+   With ``fallback='nearest'`` (``explore.bfs_fallback``, the default configuration) rule 3 is
+   instead ``'nearest_node'``: the unexplored node nearest by travel distance, whatever its
+   depth. The paper's §4 says the tree "is useful for finding the frontier node nearest to the
+   current node"; DESIGN.md §2.9 reads rule 3 as the shallowest node. On the hall map (10 starts,
+   default noise) the nearest reading travelled 834 m against 985 m for the shallowest, with
+   coverage 0.971 against 0.963 and one local map at the end on every start (closing note of
+   issue 3); the shallowest node is often on the far side of the building.
 4. ``None``: no unexplored node left; exploration is complete.
 
 At the root (no parent, no siblings) rules 1 and 2 do not apply; its children are the shallowest
@@ -51,7 +58,7 @@ from numpy.typing import ArrayLike, NDArray
 from frontier_tree_explorer.core.errors import ConfigError
 from frontier_tree_explorer.core.tree import FrontierTree
 
-REASONS = ('sibling', 'induced_loop', 'bfs_depth', 'child', 'backtrack')
+REASONS = ('sibling', 'induced_loop', 'bfs_depth', 'nearest_node', 'child', 'backtrack')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,6 +90,7 @@ def select_bfs(
     distances: Mapping[int, float],
     *,
     max_induced_attempts: int = 1,
+    fallback: str = 'depth',
 ) -> TargetChoice | None:
     """Return the next target by the modified BFS of §4 (module docstring), or None if complete."""
     parent = tree.node(current).parent
@@ -102,6 +110,11 @@ def select_bfs(
     unexplored = [u for u in tree.unexplored_nodes() if u != current]
     if not unexplored:
         return None  # 4. complete
+    if fallback == 'nearest':
+        target = _nearest(unexplored, distances)
+        if target is None:
+            return None
+        return TargetChoice(target, 'nearest_node', revisit=False)
     depths = {u: tree.depth(u) for u in unexplored}
     shallowest = min(depths.values())
     target = _nearest([u for u in unexplored if depths[u] == shallowest], distances)

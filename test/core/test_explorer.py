@@ -104,3 +104,39 @@ def test_connected_groups_splits_a_mask_into_8_connected_groups() -> None:
     assert [len(g) for g in groups] == [1, 2, 3]
     assert sorted(map(tuple, groups[1].tolist())) == [(4, 4), (5, 5)]
     assert connected_groups(np.zeros((3, 3), dtype=bool)) == []
+
+
+def test_after_a_bump_at_a_wall_the_path_first_backs_out_of_it() -> None:
+    """Blocked with the north wall 0.3 m away: the next path starts by moving away from it."""
+    cloud = _room_cloud()
+    open_side = cloud[:, 0] > 2.9
+    angles = np.linspace(-0.5, 0.5, 60)
+    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    explorer = Explorer(ExplorerConfig())
+    first = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    explorer.report_unreachable()
+    # the robot is now 1.7 m further north (odometry says so), 0.3 m from the north wall
+    shifted = cloud[~open_side] - np.array([0.0, 1.7])
+    again = explorer.step(Observation(shifted, free_ends - np.array([0.0, 1.7]),
+                                      np.array([0.0, 1.7, 0.0])))
+    assert again.target_node == first.target_node
+    step = again.path[1] - again.path[0]
+    assert np.hypot(*again.path[0] - np.array([0.0, 1.7])) < 0.1
+    assert step[1] < -0.3  # straight away from the wall first (ESCAPE_LENGTH 0.4 m)
+
+
+def test_render_map_draws_on_a_given_lattice_and_refines_when_complete() -> None:
+    from frontier_tree_explorer.core.grid import FREE, OCCUPIED, LocalGrid
+
+    explorer = Explorer(ExplorerConfig())
+    decision = explorer.step(Observation(_room_cloud(), np.zeros((0, 2)), np.zeros(3)))
+    assert decision.complete
+    assert explorer._refined is not None  # finish_map ran on completion
+    like = LocalGrid(np.zeros((50, 70), dtype=np.float32), 0.1, np.array([-3.5, -2.5]))
+    grid = explorer.render_map(np.zeros(3), like=like)
+    assert grid.shape == like.shape and grid.resolution == 0.1
+    states = grid.states(0.42, 0.65)
+    assert states[25, 35] == FREE  # the room's centre
+    assert (states[4, 5:65] == OCCUPIED).mean() > 0.9  # the south wall (y = -2 m) in row 4
+    moved = explorer.render_map(np.array([0.5, 0.0, 0.0]), like=like)
+    assert moved.states(0.42, 0.65)[25, 40] == FREE

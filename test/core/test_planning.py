@@ -291,3 +291,19 @@ def test_clearance_cost_keeps_the_path_off_a_wall():
     # lengths stay geometric: the costed path is longer, but not by the cost factor
     assert plain.length_cells < costed.length_cells < 1.5 * plain.length_cells
     assert cost.min() == 1.0 and cost.max() == 5.0
+
+
+def test_escape_point_leads_away_from_the_wall_the_robot_touches() -> None:
+    from frontier_tree_explorer.core.planning import escape_point
+
+    xs = np.arange(-3.0, 3.0, 0.02)
+    wall = np.column_stack([xs, np.full_like(xs, 0.28)])  # touching: radius 0.27
+    point = escape_point(wall, 0.3, 0.4)
+    assert point is not None
+    assert point[1] < -0.35 and abs(point[0]) < 0.15  # straight back from the wall
+    corner = np.vstack([wall, np.column_stack([np.full_like(xs, 0.28), xs])])
+    point = escape_point(corner, 0.3, 0.4)
+    assert point is not None and point[0] < -0.2 and point[1] < -0.2  # out of the corner
+    boxed = np.vstack([corner, -corner])  # walls 0.28 m away on every side: no way out
+    assert escape_point(boxed, 0.3, 0.4) is None
+    assert escape_point(np.zeros((0, 2)), 0.3) is None

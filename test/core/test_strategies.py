@@ -135,6 +135,26 @@ def test_bfs_walks_siblings_then_returns_to_the_parent_then_goes_breadth_first()
     assert t.stats()['active_nodes'] == len(WORLD)
 
 
+DEEP_NEAR = {'R': (0.0, 0.0), 'A': (3.0, 0.0), 'B': (0.0, 3.5), 'A1': (6.0, 0.0),
+             'A11': (8.0, 0.0), 'B1': (0.0, 9.0)}
+DEEP_NEAR_CHILDREN = {'R': ['A', 'B'], 'A': ['A1'], 'B': ['B1'], 'A1': ['A11']}
+
+
+@pytest.mark.parametrize(('fallback', 'after_a'), [
+    ('depth', ('B1', 'bfs_depth', False)),  # the shallowest node, 10.1 m away
+    ('nearest', ('A11', 'nearest_node', False)),  # the nearest node, 5 m away, one level deeper
+])
+def test_bfs_rule_3_shallowest_or_nearest(fallback: str, after_a: tuple) -> None:
+    walk = Walk(DEEP_NEAR, DEEP_NEAR_CHILDREN)
+    steps = walk.run(lambda *a: select_bfs(*a, fallback=fallback))
+    # R -> A (3.0 < 3.5) -> sibling B -> back to R (loop open) -> A1 (6.0 < 9.0 over the edges)
+    # -> back to A (A's loop open); then rule 3 decides between B1 (depth 2) and A11 (depth 3)
+    first = [s[0] for s in steps[:5]]
+    assert first == ['A', 'B', 'R', 'A1', 'A']
+    assert steps[5] == after_a
+    assert walk.tree.unexplored_nodes() == []
+
+
 def test_dfs_walks_each_branch_to_its_end_first() -> None:
     walk = Walk(WORLD, CHILDREN)
     steps = walk.run(select_dfs)
