@@ -4,7 +4,8 @@ Starts ``fake_robot`` and ``explorer`` as separate processes (``python -m`` of t
 on a private ``ROS_DOMAIN_ID`` with discovery limited to this machine, both on the fake robot's
 ``/clock`` (``use_sim_time``) at a real-time factor; waits until ``exploration_status`` says
 complete; calls ``save_map``; scores the saved map against the ground truth (coverage of the
-reachable free space, ``sim.metrics.coverage``); writes ``OUT/summary.json`` next to the map
+mappable free space, ``sim.metrics.coverage``, read at the ground truth's cell centres);
+writes ``OUT/summary.json`` next to the map
 (``map.pgm``/``map.yaml``), ``tree.json``, ``map.png`` and both nodes' logs; prints one line;
 and stops both processes. Exits 0 when exploration completed and the map was saved, 1 on a
 timeout or any failure.
@@ -81,12 +82,14 @@ def saved_map_grid(yaml_path: Path):
 
 def score(out: Path, map_name: str, start_pose: np.ndarray, radius: float) -> dict[str, float]:
     """Return the coverage of the saved map against the ground truth (and its IoU)."""
+    from frontier_tree_explorer.core.config import ExplorerConfig
     from frontier_tree_explorer.sim import metrics
-    from frontier_tree_explorer.sim.maps import load_map, reachable_free
+    from frontier_tree_explorer.sim.maps import load_map
 
     gt = load_map(map_name)
     grid = saved_map_grid(out / 'map.yaml')
-    reachable = reachable_free(gt, start_pose[:2], radius)
+    config = ExplorerConfig().replace(robot__radius=radius)
+    reachable = metrics.mappable_free(gt, start_pose, config)
     return {
         'coverage': float(metrics.coverage(grid, start_pose, gt, reachable)),
         'map_iou': float(metrics.map_iou(grid, start_pose, gt)),
