@@ -26,7 +26,7 @@ Segmentation (§3.1, the paper's ref. 21 gives no numbers; our rule):
    connected to the group through free cells inside that window (no representative behind a thin
    wall). Groups without one are dropped and counted.
 
-Defaults (``frontier.bin_width_deg = 5.0``, ``frontier.min_group_cells = 30`` in the config; the
+Defaults (``frontier.bin_width_deg = 5.0``, ``frontier.min_group_cells = 16`` in the config; the
 function's own default is 8): at 5 deg a bin is
 0.35 m wide at 4 m (about the robot's diameter, 0.54 m, at 6 m), so two doorways a robot could
 tell apart at mid range fall into different bins, while bins stay wide enough that a continuous
@@ -34,11 +34,9 @@ frontier farther than 0.6 m (11.5 cells: 1 cell subtends less than 5 deg) never 
 bin inside it (nearer, one may be split in two). 8 cells are 0.4 m at 0.05 m cells,
 less than the robot's width (0.54 m): a shorter frontier is a gap the robot cannot pass or scan
 noise, and would only add nodes. 16 cells (0.8 m, under the narrowest door of the bundled maps)
-halved the nodes registered on the hall map for the same coverage (3 starts); the configured 30
-cells (1.5 m) cut BFS travel by another 10-35 % on six maps (start 0) with coverage within
--0.02 / +0.004: a shorter frontier is mostly a pillar's shadow or a door's edge, seen into when
-the robot passes nearby. A door seen end-on still shows its whole width (0.8 m and more) plus
-the room behind it as one longer frontier.
+halved the nodes registered on the hall map for the same coverage (3 starts). 30 cells (1.5 m)
+cut BFS travel by 10-35 % on six maps at the same coverage, but dropped the door frontiers of
+lab_a's small rooms (coverage 0.91 -> 0.75): not the default.
 """
 
 from __future__ import annotations
