@@ -23,9 +23,10 @@ At the current node, in this order:
    instead ``'nearest_node'``: the unexplored node nearest by travel distance, whatever its
    depth. The paper's §4 says the tree "is useful for finding the frontier node nearest to the
    current node"; DESIGN.md §2.9 reads rule 3 as the shallowest node. On the hall map (10 starts,
-   default noise) the nearest reading travelled 834 m against 985 m for the shallowest, with
-   coverage 0.971 against 0.963 and one local map at the end on every start (closing note of
-   issue 3); the shallowest node is often on the far side of the building.
+   default noise, ``frontier.min_group_cells`` 30) the nearest reading travelled 834 m against
+   985 m for the shallowest, with coverage 0.971 against 0.963 and one local map at the end on
+   every start (closing note of issue 3); the shallowest node is often on the far side of the
+   building.
 4. ``None``: no unexplored node left; exploration is complete.
 
 At the root (no parent, no siblings) rules 1 and 2 do not apply; its children are the shallowest
