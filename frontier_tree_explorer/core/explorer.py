@@ -22,6 +22,7 @@ observation, so a follower can track them with odometry alone.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import heapq
 import logging
 import math
@@ -170,10 +171,12 @@ class Explorer:
         self._refined: dict[int, NDArray[np.float64]] | None = None
         # each actual edge (transform, covariance) as made on arrival, before any IEKF update
         self._arrival_edges: dict[tuple[int, int], tuple[NDArray, NDArray]] = {}
-        self._strategy = (
-            None if self.config.explore.strategy == 'nearest'
-            else get_strategy(self.config.explore.strategy)
-        )
+        strategy = self.config.explore.strategy
+        self._strategy = None if strategy == 'nearest' else get_strategy(strategy)
+        if strategy == 'bfs':
+            self._strategy = functools.partial(
+                select_bfs, fallback=self.config.explore.bfs_fallback
+            )
         self._nearest = _NearestFrontier(self.config) if self._strategy is None else None
 
     # ------------------------------------------------------------------ public API
@@ -948,11 +951,7 @@ class Explorer:
     ) -> Decision:
         while True:
             distances = self.tree.travel_distances(self._current)
-            if self.config.explore.strategy == 'bfs':
-                choice = select_bfs(self.tree, self._current, distances,
-                                    fallback=self.config.explore.bfs_fallback)
-            else:
-                choice = self._strategy(self.tree, self._current, distances)
+            choice = self._strategy(self.tree, self._current, distances)
             if choice is not None and not choice.revisit and self._known_on_any_map(choice.node):
                 self.tree.mark_explored(choice.node, 'known')
                 continue
