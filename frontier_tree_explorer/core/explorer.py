@@ -425,11 +425,7 @@ class Explorer:
         if np.count_nonzero(near) < 10:
             return est
         reference = transform_points(inverse(anchor_on_map), points[near])
-        if rec.id not in self._states_cache:
-            self._states_cache[rec.id] = rec.grid.states(
-                self.config.grid.free_probability, self.config.grid.occupied_probability
-            )
-        known = (rec.grid, self._states_cache[rec.id] != UNKNOWN, inverse(anchor_on_map))
+        known = (rec.grid, self._map_states(rec.id) != UNKNOWN, inverse(anchor_on_map))
         result = self._match_points(
             reference, cloud, guess, tracking=not wide, known=known
         )
@@ -469,6 +465,15 @@ class Explorer:
             moved[on_known], distance_upper_bound=self.config.loop_closing.correspondence_distance
         )
         return float(np.mean(np.isfinite(dist)))
+
+    def _map_states(self, map_id: int) -> NDArray[np.int8]:
+        """The ``(rows, cols)`` cell states of a map (``LocalGrid.states``; cached)."""
+        if map_id not in self._states_cache:
+            cfg = self.config.grid
+            self._states_cache[map_id] = self.tree.maps[map_id].grid.states(
+                cfg.free_probability, cfg.occupied_probability
+            )
+        return self._states_cache[map_id]
 
     def _occupied_points(self, map_id: int) -> NDArray[np.float64]:
         """The ``(K, 2)`` centres of a map's occupied cells in the map's frame [m] (cached)."""
@@ -683,13 +688,8 @@ class Explorer:
 
     def _known_on_any_map(self, node: int) -> bool:
         """Eq. 5 on every local map: a target another map already shows known is not visited."""
-        cfg = self.config
         for mid, rec in self.tree.maps.items():
-            if mid not in self._states_cache:
-                self._states_cache[mid] = rec.grid.states(
-                    cfg.grid.free_probability, cfg.grid.occupied_probability
-                )
-            if self._is_known(node, rec.grid, self._map_in_root(mid), self._states_cache[mid]):
+            if self._is_known(node, rec.grid, self._map_in_root(mid), self._map_states(mid)):
                 return True
         return False
 
