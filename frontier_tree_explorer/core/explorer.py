@@ -45,7 +45,14 @@ from frontier_tree_explorer.core.geometry import (
     relative,
     transform_points,
 )
-from frontier_tree_explorer.core.grid import FREE, UNKNOWN, LocalGrid, merge_grids
+from frontier_tree_explorer.core.grid import (
+    FREE,
+    OCCUPIED,
+    UNKNOWN,
+    LocalGrid,
+    free_side,
+    merge_grids,
+)
 from frontier_tree_explorer.core.iekf import correct_loop
 from frontier_tree_explorer.core.odometry import edge_covariance
 from frontier_tree_explorer.core.strategies import (
@@ -80,6 +87,9 @@ BLOCKED_RETRIES = 1
 # more than its radius from every scan point (planning.escape_point) [m].
 ESCAPE_LENGTH = 0.4
 ESCAPE_MARGIN = 0.03
+# After a bump, the scan points within this much more than the robot's radius become obstacles
+# for planning (``_remember_bump``) [m]: the wall it hit, where the robot believes it is.
+BUMP_REACH = 0.25
 # Localization needs at least this share of the scan's points on cells the map knows.
 MIN_KNOWN_SHARE = 0.3
 # A direction whose normal information is below this share of the largest is not pinned down
@@ -156,6 +166,8 @@ class Explorer:
         self._plan_points: NDArray[np.float64] | None = None  # (K, 2), current node frame
         self._blocked = False
         self._blocked_attempts: dict[int, int] = {}
+        # scan points next to the robot when it bumped: (node, (K, 2) points in its frame)
+        self._bumps: list[tuple[int, NDArray[np.float64]]] = []
         self._sweeps = 0
         self._pose_cache: dict[int, NDArray[np.float64]] | None = None
         self._traversable_cache: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
@@ -198,7 +210,10 @@ class Explorer:
             return decision
         closure, new_nodes = self._register_arrival(obs)
         self._odom_at_step = np.asarray(obs.odom_pose, dtype=float).copy()
-        escape = self._escape(obs) if self._blocked else None
+        escape = None
+        if self._blocked:
+            escape = self._escape(obs)
+            self._remember_bump(obs)
         self._blocked = False
         self.local_maps_per_step.append(len(self.tree.maps))
         return self._decide(obs, t0, closure, new_nodes, escape)
@@ -419,9 +434,14 @@ class Explorer:
         rec = self.tree.map_of(anchor)
         anchor_on_map = rec.poses[anchor]
         guess = relative(poses[anchor], here_root)  # the robot in the anchor node's frame
-        points = self._occupied_points(rec.id)
+        points, sides = self._occupied_points(rec.id)
         here = compose(anchor_on_map, guess)
         near = np.hypot(*(points - here[:2]).T) < self.config.scan.max_range + 1.0
+        # Only the wall faces seen from the robot's side: a thin wall's far face (seen from the
+        # other room) would otherwise pull the scan a wall's thickness off.
+        facing = near & (np.einsum('ni,ni->n', sides, here[:2] - points) >= 0.0)
+        if np.count_nonzero(facing) >= 10:
+            near = facing
         if np.count_nonzero(near) < 10:
             return est
         reference = transform_points(inverse(anchor_on_map), points[near])
@@ -475,13 +495,17 @@ class Explorer:
             )
         return self._states_cache[map_id]
 
-    def _occupied_points(self, map_id: int) -> NDArray[np.float64]:
-        """The ``(K, 2)`` centres of a map's occupied cells in the map's frame [m] (cached)."""
+    def _occupied_points(self, map_id: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """A map's occupied cells: centres ``(K, 2)`` in its frame [m], free sides ``(K, 2)``.
+
+        The free side (``grid.free_side``) is the direction the wall was seen from (0 when
+        seen from both sides); cached per map.
+        """
         if map_id not in self._occupied_cache:
-            cfg = self.config.grid
             grid = self.tree.maps[map_id].grid
-            cells = np.argwhere(grid.states(cfg.free_probability, cfg.occupied_probability) == 1)
-            self._occupied_cache[map_id] = grid.cell_to_world(cells)
+            states = self._map_states(map_id)
+            cells = np.argwhere(states == OCCUPIED)
+            self._occupied_cache[map_id] = (grid.cell_to_world(cells), free_side(states, cells))
         return self._occupied_cache[map_id]
 
     def _visit_new(self, node: int, obs: Observation, cloud: NDArray[np.float64]) -> None:
@@ -717,7 +741,9 @@ class Explorer:
 
         With ``known = (grid, known_mask, grid_pose)`` (a map, which cells it knows, and its pose
         in the reference frame) the ratio is the share of the scan's points the map explains
-        among those that land on known cells (``_explained``), not eq. 3.
+        among those that land on known cells (``_explained``), not eq. 3. Without it the
+        reference is a node's cloud, and ICP uses only the wall faces both scans face
+        (``scan_matching.visible_to_both``): not one face of a thin wall onto the other.
 
         Loop closing accepts a matching ratio above ``min_matching_ratio`` within
         ``max_translation_correction`` / ``max_rotation_correction`` of ``guess``; localization
@@ -737,6 +763,7 @@ class Explorer:
                 reference, cloud, guess,
                 correspondence_distance=lc.correspondence_distance,
                 voxel_pyramid=lc.voxel_pyramid,
+                both_clouds=known is None,  # a node's cloud, not a map's cells
             )
         except ScanMatchError as exc:
             LOG.info('scan matching failed: %s', exc)
@@ -753,7 +780,10 @@ class Explorer:
             LOG.info('match rejected: %.2f m, %.2f rad from the estimate',
                      np.hypot(off[0], off[1]), off[2])
             return None
-        pinned = constrained_correction(guess, np.asarray(result.transform, dtype=float), cloud)
+        pinned = constrained_correction(
+            guess, np.asarray(result.transform, dtype=float), cloud, reference,
+            lc.correspondence_distance,
+        )
         return dataclasses.replace(result, transform=pinned)
 
     def _detect_accidental(self, node: int, prev: int | None) -> LoopClosure | None:
@@ -945,6 +975,31 @@ class Explorer:
         LOG.info('blocked next to an obstacle: backing out %.2f m first', ESCAPE_LENGTH)
         return transform_points(self._robot_in_node, point)[0]
 
+    def _remember_bump(self, obs: Observation) -> None:
+        """Keep the scan points next to a robot that bumped as planning obstacles.
+
+        The local maps can miss the wall the robot hit (seen only at a grazing angle from the
+        node) or draw it where a pose error put it; a path planned on them again leads into
+        it. The points are kept in the current node's frame, so they move with its pose.
+        """
+        cloud = np.asarray(obs.cloud, dtype=float).reshape(-1, 2)
+        close = cloud[np.hypot(*cloud.T) < self.config.robot.radius + BUMP_REACH]
+        if len(close):
+            self._bumps.append((self._current, transform_points(self._robot_in_node, close)))
+
+    def _bump_cells(self, grid: LocalGrid, map_in_root: NDArray[np.float64]) -> NDArray[np.int64]:
+        """The ``(K, 2)`` cells of ``grid`` that remembered bumps block (robot's radius round)."""
+        if not self._bumps:
+            return np.zeros((0, 2), dtype=np.int64)
+        poses = self._poses()
+        pts = np.vstack([transform_points(poses[n], p) for n, p in self._bumps if n in poses])
+        cells = grid.world_to_cell(transform_points(inverse(map_in_root), pts))
+        k = int(self.config.robot.radius / grid.resolution)
+        dr, dc = np.mgrid[-k:k + 1, -k:k + 1]
+        disc = np.column_stack([dr.ravel(), dc.ravel()])[(dr**2 + dc**2).ravel() < k * k]
+        blocked = (cells[:, None, :] + disc[None, :, :]).reshape(-1, 2)
+        return blocked[grid.inside(blocked)]
+
     def _decide(
         self, obs: Observation, t0: float, closure: LoopClosure | None, new_nodes: list[int],
         escape: NDArray[np.float64] | None = None,
@@ -1128,6 +1183,9 @@ class Explorer:
         traversable, body, cost = self._traversable(map_id)
         res = grid.resolution
         traversable = planning.relax_around(traversable, body, cells[0], START_RELAX / res)
+        bumped = self._bump_cells(grid, map_in_root)
+        traversable[bumped[:, 0], bumped[:, 1]] = False
+        traversable[cells[0, 0], cells[0, 1]] = True  # the robot stands where it stands
         margin = int(PLAN_WINDOW_MARGIN / res)
         lo = np.maximum(cells.min(axis=0) - margin, 0)
         hi = np.minimum(cells.max(axis=0) + margin + 1, traversable.shape)
@@ -1349,17 +1407,23 @@ def connected_groups(mask: NDArray[np.bool_]) -> list[NDArray[np.int64]]:
 
 
 def constrained_correction(
-    est: NDArray[np.float64], matched: NDArray[np.float64], cloud: NDArray[np.float64]
+    est: NDArray[np.float64],
+    matched: NDArray[np.float64],
+    cloud: NDArray[np.float64],
+    reference: NDArray[np.float64],
+    distance: float,
 ) -> NDArray[np.float64]:
-    """Apply a match's correction of ``est`` only along the directions the scan pins down.
+    """Apply a match's correction of ``est`` only along the directions the match pins down.
 
     In a corridor a scan constrains the position across it but not along it, and ICP's answer
     along it is noise (or the pull of the range limit's edge). The translation correction is
-    split on the eigenvectors of the scan's normal information (``normal_information``) and the
-    part along a direction with less than ``DEGENERATE_RATIO`` of the largest eigenvalue is
-    dropped; the heading correction is kept (walls pin the heading).
+    split on the eigenvectors of the normal information (``normal_information``) of the part of
+    ``cloud`` that lies within ``distance`` of the ``reference`` at ``matched``
+    (``overlap``): a corner that only the new scan sees pins nothing. The part along a
+    direction with less than ``DEGENERATE_RATIO`` of the largest eigenvalue is dropped; the
+    heading correction is kept (walls pin the heading).
     """
-    info = sm.normal_information(cloud)
+    info = sm.normal_information(cloud, mask=sm.overlap(reference, cloud, matched, distance))
     vals, vecs = np.linalg.eigh(info)
     if vals[-1] <= 0:
         return est

@@ -27,6 +27,8 @@ from frontier_tree_explorer.core.config import GridConfig
 UNKNOWN = -1
 FREE = 0
 OCCUPIED = 1
+# A wall cell's free side (``free_side``) shorter than this is two-sided or unseen.
+FREE_SIDE_MIN = 0.3
 
 
 @dataclasses.dataclass
@@ -303,6 +305,30 @@ class LocalGrid:
             f'free_thresh: 0.196\n'
         )
         return yaml_path, pgm_path
+
+
+def free_side(
+    states: NDArray[np.int8], cells: ArrayLike, reach: int = 2
+) -> NDArray[np.float64]:
+    """Directions ``(K, 2)`` [x, y] from each of ``(K, 2)`` [row, col] cells to free space.
+
+    The mean of the unit vectors to the free cells within ``reach`` cells: the side of a wall
+    a scanner saw it from. Near 0 (set to 0 below ``FREE_SIDE_MIN``) where free cells lie on
+    both sides (a thin wall seen from both) or there are none; otherwise of length up to 1.
+    """
+    offsets = np.arange(-reach, reach + 1)
+    dr, dc = np.meshgrid(offsets, offsets, indexing='ij')
+    norm = np.hypot(dr, dc)
+    norm[reach, reach] = np.inf  # the cell itself does not count
+    free = (states == FREE).astype(np.float32)
+    count = ndimage.correlate(free, np.isfinite(norm).astype(np.float32), mode='constant')
+    gx = ndimage.correlate(free, (dc / norm).astype(np.float32), mode='constant')
+    gy = ndimage.correlate(free, (dr / norm).astype(np.float32), mode='constant')
+    rc = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    n = np.maximum(count[rc[:, 0], rc[:, 1]], 1.0)
+    side = np.stack([gx[rc[:, 0], rc[:, 1]], gy[rc[:, 0], rc[:, 1]]], axis=1) / n[:, None]
+    side[np.hypot(side[:, 0], side[:, 1]) < FREE_SIDE_MIN] = 0.0
+    return side.astype(np.float64)
 
 
 def merge_grids(

@@ -10,8 +10,8 @@ poses that agree best with all accepted matches and, weakly, with the tree's act
 found by ``scipy.optimize.least_squares`` with a robust loss, the root held fixed.
 
 A match pins the translation only across the walls it sees: its translational information is
-the second cloud's ``normal_information`` (a corridor's length stays free), so a corridor match
-cannot pull nodes along the corridor.
+the ``normal_information`` of the part of the second cloud that the first also saw (a
+corridor's length stays free), so a corridor match cannot pull nodes along the corridor.
 """
 
 from __future__ import annotations
@@ -79,6 +79,7 @@ def match_constraints(
             result = sm.refine_pose(
                 clouds[i], clouds[j], guess,
                 correspondence_distance=correspondence_distance, voxel_pyramid=voxel_pyramid,
+                both_clouds=True,
             )
         except ScanMatchError:
             continue
@@ -89,8 +90,9 @@ def match_constraints(
             or abs(off[2]) > config.max_correction_rad
         ):
             continue
+        seen = sm.overlap(clouds[i], clouds[j], result.transform, correspondence_distance)
         out.append(Constraint(i, j, np.asarray(result.transform, dtype=float),
-                              _match_whitening(clouds[j])))
+                              _match_whitening(clouds[j], seen)))
     return out
 
 
@@ -115,9 +117,15 @@ def edge_constraints(
     return out
 
 
-def _match_whitening(cloud: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The (3, 3) whitening of a match: normal information across, heading by its sigma."""
-    info = sm.normal_information(cloud)
+def _match_whitening(
+    cloud: NDArray[np.float64], seen: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """The (3, 3) whitening of a match: normal information across, heading by its sigma.
+
+    The normal information is that of the ``seen`` (N,) part of ``cloud`` (N, 2): the points
+    the other cloud also saw (``scan_matching.overlap``).
+    """
+    info = sm.normal_information(cloud, mask=seen)
     vals, vecs = np.linalg.eigh(info)
     top = max(float(vals[-1]), 1e-12)
     scaled = np.maximum(vals / top, INFORMATION_FLOOR)

@@ -29,12 +29,14 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core.errors import ScanMatchError
-from frontier_tree_explorer.core.geometry import transform_points, wrap_angle
+from frontier_tree_explorer.core.geometry import inverse, transform_points, wrap_angle
 
 HISTOGRAM_BINS = 180
 MIN_POINTS = 10
 # D_B when the histograms share no bin (sum sqrt(h1 h2) = 0): -ln(1e-12), finite.
 MAX_BHATTACHARYYA = float(-np.log(1e-12))
+# Neighbourhood of a surface normal (``normal_information``) [m]: many times the range noise.
+NORMAL_RADIUS = 0.3
 
 FloatArray = NDArray[np.float64]
 
@@ -393,6 +395,7 @@ def match_scans(
     translation_resolution: float = 0.1,
     heading_peaks: int = 2,
     refine_starts: int = 2,
+    both_clouds: bool = False,
 ) -> MatchResult:
     """Match ``current`` (M, 2) against ``reference`` (N, 2) [m]; return the best ``MatchResult``.
 
@@ -402,7 +405,10 @@ def match_scans(
     (raster ``translation_resolution`` [m], offsets within ``+-translation_window`` [m] of the
     start); the ``max_icp_starts`` best-scoring starts (plus ``initial_guess``) are refined by
     kiss-icp on ``voxel_pyramid`` [m] and the result with the highest matching ratio (eq. 3, at
-    ``correspondence_distance`` [m]) wins. Raises ``ScanMatchError`` for fewer than 10 points.
+    ``correspondence_distance`` [m]) wins. ``both_clouds`` (with ``initial_guess``): the
+    reference is one scan taken at its origin, and ICP uses only the wall faces both scanners
+    face at the guess (``visible_to_both``); the ratio still counts all points. Raises
+    ``ScanMatchError`` for fewer than 10 points.
     """
     ref, cur = _finite_clouds(reference, current)
     if not voxel_pyramid:
@@ -434,8 +440,12 @@ def match_scans(
 
     # Coarse levels (voxels above 0.15 m, at least the first) for every start; the finer levels
     # only for the ``refine_starts`` starts with the best matching ratio after the coarse ones.
-    pyramid = _Pyramid(ref, voxel_pyramid)
-    sources = pyramid.sources(cur)
+    ref_icp, cur_icp = (
+        visible_to_both(ref, cur, initial_guess)
+        if both_clouds and initial_guess is not None else (ref, cur)
+    )
+    pyramid = _Pyramid(ref_icp, voxel_pyramid)
+    sources = pyramid.sources(cur_icp)
     tree = cKDTree(ref)
     n_coarse = max(1, sum(1 for v in pyramid.voxel_sizes if v > 0.15))
     coarse = []
@@ -470,17 +480,22 @@ def refine_pose(
     *,
     correspondence_distance: float = 0.1,
     voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
+    both_clouds: bool = False,
 ) -> MatchResult:
     """ICP of ``current`` on ``reference`` from ``initial_guess`` only: localization, not search.
 
     The cheap sibling of ``match_scans`` for a robot that knows roughly where it is (odometry
     over a few metres): one start, the kiss-icp pyramid, no histogram or translation search.
-    ``rotation_guess`` is the guess's heading. Raises ``ScanMatchError`` for fewer than 10 points.
+    ``rotation_guess`` is the guess's heading. ``both_clouds``: the reference is one scan taken
+    at its frame's origin, and ICP uses only the wall faces both scanners face
+    (``visible_to_both``); the matching ratio still counts all points (eq. 3). Raises
+    ``ScanMatchError`` for fewer than 10 points.
     """
     ref, cur = _finite_clouds(reference, current)
     guess = np.asarray(initial_guess, dtype=float).reshape(3)
-    pyramid = _Pyramid(ref, voxel_pyramid)
-    pose = pyramid.align(pyramid.sources(cur), guess, slice(0, None))
+    ref_icp, cur_icp = visible_to_both(ref, cur, guess) if both_clouds else (ref, cur)
+    pyramid = _Pyramid(ref_icp, voxel_pyramid)
+    pose = pyramid.align(pyramid.sources(cur_icp), guess, slice(0, None))
     tree = cKDTree(ref)
     moved = transform_points(pose, cur)
     return MatchResult(
@@ -493,21 +508,96 @@ def refine_pose(
     )
 
 
-def normal_information(points: ArrayLike, neighbours: int = 6) -> FloatArray:
-    """Return the ``(2, 2)`` mean of ``n n^T`` over the surface normals ``n`` of ``(N, 2)`` points.
+def surface_normals(
+    points: ArrayLike, neighbours: int = 16, radius: float = NORMAL_RADIUS
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Unit normals ``(N, 2)`` of ``(N, 2)`` points, and which of them are defined ``(N,)``.
 
     Each normal is perpendicular to the principal direction of the point and its nearest
-    neighbours. Its eigenvalues say how well a match pins each direction: in a corridor every
-    normal points across it, the eigenvalue along the corridor is near 0, and a point-to-point
-    match slides along it freely.
+    ``neighbours`` within ``radius`` [m] (defined with at least 3 of them), pointing to the
+    cloud's origin (the scanner, which saw that face of the wall). A neighbourhood must span
+    well over the range noise: over 6 points 1 cm apart, 1 cm of noise turns the normals enough
+    to make a corridor look pinned along its length.
     """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     k = min(neighbours, len(pts))
     if k < 3:
-        return np.zeros((2, 2))
-    _, idx = cKDTree(pts).query(pts, k=k)
-    local = pts[idx] - pts[idx].mean(axis=1, keepdims=True)  # (N, k, 2)
+        return np.zeros_like(pts), np.zeros(len(pts), dtype=bool)
+    dist, idx = cKDTree(pts).query(pts, k=k, distance_upper_bound=radius)
+    weight = np.isfinite(dist)  # (N, k): neighbours within the radius
+    near = pts[np.where(weight, idx, 0)]  # (N, k, 2)
+    count = weight.sum(axis=1, keepdims=True)
+    mean = (near * weight[..., None]).sum(axis=1) / count
+    local = (near - mean[:, None, :]) * weight[..., None]
     scatter = np.einsum('nki,nkj->nij', local, local)
     _, vecs = np.linalg.eigh(scatter)  # ascending: column 0 is the normal
     normals = vecs[:, :, 0]
-    return normals.T @ normals / len(pts)
+    towards_origin = np.einsum('ni,ni->n', normals, -pts) < 0
+    normals[towards_origin] *= -1.0
+    return normals, count[:, 0] >= 3
+
+
+def normal_information(
+    points: ArrayLike, *, mask: NDArray[np.bool_] | None = None
+) -> FloatArray:
+    """Return the ``(2, 2)`` mean of ``n n^T`` over the surface normals ``n`` of ``(N, 2)`` points.
+
+    The normals are ``surface_normals``. The eigenvalues say how well a match pins each
+    direction: in a corridor every normal points across it, the eigenvalue along the corridor
+    is near 0, and a point-to-point match slides along it freely. ``mask`` (N,) averages over
+    those points only (the part of a scan a match saw, ``overlap``); their normals still come
+    from all the points.
+    """
+    normals, defined = surface_normals(points)
+    if mask is not None:
+        defined = defined & mask
+    normals = normals[defined]
+    if len(normals) == 0:
+        return np.zeros((2, 2))
+    return normals.T @ normals / len(normals)
+
+
+def facing(points: ArrayLike, viewpoint: ArrayLike) -> NDArray[np.bool_]:
+    """Mask (N,) of the points whose wall face, seen from the origin, also faces ``viewpoint``.
+
+    ``points`` (N, 2) were seen from their frame's origin; ``viewpoint`` (2,) is another
+    scanner's position in that frame. A thin wall's two faces lie a wall's thickness apart:
+    two scans from its two sides share no point of it, and ICP of one face onto the other
+    (0.1-0.3 m off) is the best match it can find. Points without a defined normal are kept.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    normals, defined = surface_normals(pts)
+    ahead = np.einsum('ni,ni->n', normals, np.asarray(viewpoint, dtype=float)[:2] - pts) > 0.0
+    return ahead | ~defined
+
+
+def visible_to_both(
+    reference: FloatArray, current: FloatArray, guess: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """The points of each cloud on wall faces the other scanner faces too (``facing``).
+
+    ``guess`` (3,) is the current frame's pose in the reference frame; falls back to a whole
+    cloud when fewer than ``MIN_POINTS`` of it would be left.
+    """
+    pose = np.asarray(guess, dtype=float).reshape(3)
+    ref_keep = facing(reference, pose[:2])
+    cur_keep = facing(current, inverse(pose)[:2])
+    ref = reference[ref_keep] if ref_keep.sum() >= MIN_POINTS else reference
+    cur = current[cur_keep] if cur_keep.sum() >= MIN_POINTS else current
+    return ref, cur
+
+
+def overlap(
+    reference: ArrayLike, current: ArrayLike, transform: ArrayLike, distance: float
+) -> NDArray[np.bool_]:
+    """Mask (N,) of the ``current`` points with a ``reference`` point within ``distance`` [m].
+
+    ``current`` (N, 2) is moved by ``transform`` (3,) into the reference frame first. What a
+    match pins down is what both clouds see: a corner only the current scan sees constrains
+    nothing (a corridor seen by both still slides along its length).
+    """
+    moved = transform_points(transform, np.asarray(current, dtype=float).reshape(-1, 2))
+    dist, _ = cKDTree(np.asarray(reference, dtype=float).reshape(-1, 2)).query(
+        moved, distance_upper_bound=distance
+    )
+    return np.isfinite(dist)

@@ -7,6 +7,7 @@ import pytest
 
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import Explorer, Observation, constrained_correction
+from frontier_tree_explorer.core.geometry import transform_points
 
 
 def _room_cloud(width: float = 6.0, height: float = 4.0, step: float = 0.02) -> np.ndarray:
@@ -64,13 +65,32 @@ def test_corridor_correction_keeps_the_position_along_the_corridor() -> None:
                           np.column_stack([xs, np.full_like(xs, -1.5)])])
     est = np.array([2.0, 0.1, 0.0])
     matched = np.array([1.6, 0.0, 0.02])  # slid 0.4 m along, 0.1 m across
-    out = constrained_correction(est, matched, corridor)
+    out = constrained_correction(est, matched, corridor, transform_points(matched, corridor), 0.1)
     assert out[0] == pytest.approx(2.0, abs=1e-6)  # along: kept from the estimate
     assert out[1] == pytest.approx(0.0, abs=1e-6)  # across: corrected
     assert out[2] == pytest.approx(0.02)
     # in a room both directions are pinned: the match is taken whole
-    room = constrained_correction(est, matched, _room_cloud())
-    assert room == pytest.approx(matched, abs=1e-6)
+    room = _room_cloud()
+    taken = constrained_correction(est, matched, room, transform_points(matched, room), 0.1)
+    assert taken == pytest.approx(matched, abs=1e-6)
+
+
+def test_corridor_correction_ignores_an_end_wall_only_the_new_scan_sees() -> None:
+    xs = np.arange(-7.0, 7.0, 0.05)
+    sides = np.vstack([np.column_stack([xs, np.full_like(xs, 1.5)]),
+                       np.column_stack([xs, np.full_like(xs, -1.5)])])
+    ys = np.arange(-1.5, 1.5, 0.02)
+    end_wall = np.column_stack([np.full_like(ys, 7.0), ys])
+    scan = np.vstack([sides, end_wall])  # the robot sees the corridor's end ...
+    est = np.array([2.0, 0.1, 0.0])
+    matched = np.array([1.6, 0.0, 0.0])
+    reference = transform_points(matched, sides)  # ... the map only the corridor
+    out = constrained_correction(est, matched, scan, reference, 0.1)
+    assert out[0] == pytest.approx(2.0, abs=1e-3)  # the wall's two end points are shared
+    assert out[1] == pytest.approx(0.0, abs=1e-3)
+    # once the map holds the end wall too, it pins the position along the corridor
+    seen = constrained_correction(est, matched, scan, transform_points(matched, scan), 0.1)
+    assert seen == pytest.approx(matched, abs=1e-6)
 
 
 def test_report_unreachable_marks_the_target() -> None:

@@ -15,6 +15,7 @@ from frontier_tree_explorer.core.grid import (
     UNKNOWN,
     LocalGrid,
     _traverse,
+    free_side,
     merge_grids,
 )
 
@@ -313,3 +314,16 @@ def test_save_map_server_round_trip(tmp_path):
     states[occ > meta['occupied_thresh']] = OCCUPIED
     states[occ < meta['free_thresh']] = FREE
     np.testing.assert_array_equal(states, g.states(0.25, 0.65))
+
+
+def test_free_side_points_from_a_wall_to_where_it_was_seen_from() -> None:
+    states = np.full((12, 9), UNKNOWN, dtype=np.int8)
+    states[:4] = FREE  # rows 0-3 (y below the wall) seen free
+    states[4] = OCCUPIED  # a wall seen from below only
+    states[8] = FREE  # a thin wall (row 9) seen from both sides
+    states[9] = OCCUPIED
+    states[10] = FREE
+    sides = free_side(states, [[4, 4], [9, 4]])
+    assert sides[0, 0] == pytest.approx(0.0, abs=1e-6)
+    assert sides[0, 1] < -0.5  # towards smaller rows, i.e. -y
+    assert sides[1] == pytest.approx([0.0, 0.0])  # two-sided: no preferred face

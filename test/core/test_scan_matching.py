@@ -16,12 +16,15 @@ from frontier_tree_explorer.core.scan_matching import (
     MAX_BHATTACHARYYA,
     bhattacharyya_distance,
     direction_histogram,
+    facing,
     match_scans,
     matching_ratio,
     normal_information,
+    overlap,
     refine_pose,
     search_histograms,
     similarity,
+    visible_to_both,
 )
 
 SHARED = Path(__file__).resolve().parents[2] / '..' / 'shared'
@@ -66,7 +69,7 @@ def raycast(segs, pose, beams=720, max_range=8.0, noise=0.0, rng=None) -> np.nda
     if noise:
         r = r + rng.normal(0.0, noise, r.shape)
     keep = r < max_range
-    return np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)[keep]
+    return np.stack([r[keep] * np.cos(ang[keep]), r[keep] * np.sin(ang[keep])], axis=1)
 
 
 def rotate(points: np.ndarray, theta: float) -> np.ndarray:
@@ -304,6 +307,52 @@ def test_refine_pose_recovers_a_small_offset_from_the_guess():
     assert result.matching_ratio > 0.9
     with pytest.raises(ScanMatchError):
         refine_pose(reference[:5], current, np.zeros(3))
+
+
+def thin_wall_segments() -> np.ndarray:
+    """A 10 x 6 m room split at x = 5 by a 0.2 m thick wall with a door at its top end."""
+    segs = [[0, 0, 10, 0], [10, 0, 10, 6], [10, 6, 0, 6], [0, 6, 0, 0]]
+    segs += [[4.9, 0, 4.9, 4], [4.9, 4, 5.1, 4], [5.1, 4, 5.1, 0]]
+    return np.array(segs, dtype=float)
+
+
+def test_facing_keeps_only_the_face_of_a_thin_wall_both_scanners_see():
+    left, right = np.array([3.0, 2.0, 0.0]), np.array([7.0, 2.0, 0.0])
+    a = raycast(thin_wall_segments(), left, beams=1440)
+    keep = facing(a, relative(left, right)[:2])
+    world = a + left[:2]
+    near_face = (np.abs(world[:, 0] - 4.9) < 0.01) & (world[:, 1] > 0.3) & (world[:, 1] < 3.7)
+    assert near_face.sum() > 50
+    assert not keep[near_face].any()  # the right scanner sees the wall's other face
+    outer = world[:, 1] < 0.01
+    assert keep[outer].mean() > 0.95  # both see the floor-side wall from inside
+
+
+def test_refine_pose_on_both_clouds_does_not_match_a_thin_wall_face_onto_the_other():
+    rng = np.random.default_rng(3)
+    left, right = np.array([3.0, 2.0, 0.0]), np.array([6.0, 4.8, 0.3])  # right: by the door
+    a = raycast(thin_wall_segments(), left, beams=1440, noise=0.005, rng=rng)
+    b = raycast(thin_wall_segments(), right, beams=1440, noise=0.005, rng=rng)
+    truth = relative(left, right)
+    result = refine_pose(a, b, truth + np.array([0.05, -0.05, 0.01]), both_clouds=True)
+    assert np.hypot(*(result.transform[:2] - truth[:2])) < 0.02
+    ref, cur = visible_to_both(a, b, truth)
+    assert len(ref) < len(a) and len(cur) < len(b)
+
+
+def test_overlap_marks_the_points_the_reference_also_has():
+    xs = np.arange(0.0, 4.0, 0.05)
+    wall = np.c_[xs, np.full_like(xs, 1.0)]
+    seen = overlap(wall[: len(xs) // 2], wall, np.zeros(3), 0.1)
+    assert seen[: len(xs) // 2].all() and not seen[len(xs) // 2 + 2:].any()
+
+
+def test_normal_information_of_a_noisy_corridor_leaves_its_length_free():
+    rng = np.random.default_rng(0)
+    segs = np.array([[-8.0, 1.0, 8.0, 1.0], [-8.0, -1.0, 8.0, -1.0]])
+    corridor = raycast(segs, [0.0, 0.0, 0.0], beams=1440, noise=0.01, rng=rng)
+    vals = np.linalg.eigvalsh(normal_information(corridor))
+    assert vals[0] < 0.03 * vals[1]
 
 
 def test_normal_information_of_a_corridor_and_of_a_room():
