@@ -48,7 +48,7 @@ explorer:
     # final map refinement: pose graph over pairwise matches of nearby nodes (beyond the paper)
     refine.enabled: true
     refine.max_pair_distance: 6.0     # match every two visited nodes closer than this [m]
-    refine.min_ratio: 0.6             # accept a pair's match with Cor (eq. 3) above this
+    refine.min_ratio: 0.5             # accept a pair's match with Cor (eq. 3) above this
     refine.max_correction_m: 0.3      # ... within this of the current relative pose [m]
     refine.max_correction_rad: 0.1    # ... and this in heading [rad]
     # odometry noise model (covariance of actual edges)

@@ -101,7 +101,7 @@ class RefineConfig:
 
     enabled: bool = True  # off: the final map is drawn at the IEKF-corrected poses
     max_pair_distance: float = 6.0  # match every two visited nodes closer than this [m]
-    min_ratio: float = 0.6  # accept a pair's match with Cor (eq. 3) above this
+    min_ratio: float = 0.5  # accept a pair's match with Cor (eq. 3) above this
     max_correction_m: float = 0.3  # ... within this of the current relative pose [m]
     max_correction_rad: float = 0.1  # ... and this in heading [rad]
 

@@ -112,10 +112,10 @@ class Observation:
 class LoopClosure:
     """One accepted loop closing: the revisited ``node`` and the observation ``z``."""
 
-    kind: str  # 'accidental' | 'induced'
+    kind: str  # 'accidental' | 'induced' | 'final' (``_join_maps``)
     node: int  # the revisited node i
-    current: int  # the node the robot had just reached (i'), or the node it came from (induced)
-    z: NDArray[np.float64]  # (3,) robot pose in node i's frame from scan matching
+    current: int  # the node the robot had just reached (i'), or came from (induced); final: j
+    z: NDArray[np.float64]  # (3,) robot pose (final: node j) in node i's frame, scan matching
     matching_ratio: float
     step: int
     residual_before: NDArray[np.float64]  # (3,) h(tr) of eq. 4 before the IEKF update
@@ -842,6 +842,44 @@ class Explorer:
             nodes.extend([a, b])
         return list(dict.fromkeys(nodes + [end]))
 
+    def _join_maps(self) -> None:
+        """On completion, join the local maps still apart (DESIGN.md §2.10: one map at the end).
+
+        The modified BFS closes the loop at every parent it returns to, but the branch that ends
+        the exploration, or a loop closed to a node of another map, can leave maps apart. For
+        each, the nearest two visited nodes across it and the root's map are matched as in a
+        loop closing (stored clouds, from their relative pose): an accepted match updates the
+        edges (eq. 4) and merges; otherwise the maps are merged on the current poses, as after
+        an unconfirmed induced loop closing.
+        """
+        while len(self.tree.maps) > 1:
+            count = len(self.tree.maps)
+            poses = self._poses()
+            base = self.tree.map_of(self.tree.root).id
+            visited = [n for n, rec in self.tree.nodes.items() if rec.visited and n in poses]
+            inside = [n for n in visited if self.tree.nodes[n].map_id == base]
+            outside = [n for n in visited if self.tree.nodes[n].map_id != base]
+            if not inside or not outside:
+                return
+            dist, idx = cKDTree([poses[n][:2] for n in inside]).query(
+                [poses[n][:2] for n in outside]
+            )
+            k = int(np.argmin(dist))
+            a, b = inside[int(idx[k])], outside[k]
+            cloud = self.tree.nodes[b].cloud
+            result = None if cloud is None else self._match(a, cloud, relative(poses[a], poses[b]))
+            if result is not None:
+                residual = self._close_loop(a, b, result.transform, extra=None)
+                self.loop_closures.append(LoopClosure(
+                    'final', a, b, result.transform, result.matching_ratio, self.steps, residual
+                ))
+            else:
+                self._merge_nodes([a, b])
+            LOG.info('joined map of node %d to the root map at node %d (%s)', b, a,
+                     'matched' if result is not None else 'on the current poses')
+            if len(self.tree.maps) >= count:
+                return
+
     def _close_loop(
         self,
         anchor: int,
@@ -1020,6 +1058,7 @@ class Explorer:
             if choice is None:
                 self.complete = True
                 self._target = None
+                self._join_maps()
                 self._refine()
                 return self._finish('complete', t0, complete=True, obs=obs,
                                     closure=closure, new_nodes=new_nodes)

@@ -154,17 +154,31 @@ def optimize(
         return out
     index = {n: k for k, n in enumerate(free)}
     x0 = np.concatenate([out[n] for n in free])
-
-    def pose_of(x: NDArray[np.float64], n: int) -> NDArray[np.float64]:
-        return out[n] if n not in index else x[3 * index[n]: 3 * index[n] + 3]
+    # every used node's row in one (M, 3) pose array: the free ones from x, the rest fixed
+    rows = {n: k for k, n in enumerate(used)}
+    base = np.array([out[n] for n in used], dtype=float)
+    free_rows = np.array([rows[n] for n in free])
+    ci = np.array([rows[c.i] for c in constraints])
+    cj = np.array([rows[c.j] for c in constraints])
+    z = np.array([c.z for c in constraints], dtype=float)
+    w = np.array([c.sqrt_information for c in constraints], dtype=float)
 
     def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        res = np.empty(3 * len(constraints))
-        for k, c in enumerate(constraints):
-            err = relative(c.z, relative(pose_of(x, c.i), pose_of(x, c.j)))
-            err[2] = wrap_angle(err[2])
-            res[3 * k: 3 * k + 3] = c.sqrt_information @ err
-        return res
+        p = base.copy()
+        p[free_rows] = x.reshape(-1, 3)
+        pi, pj = p[ci], p[cj]
+        # relative(P_i, P_j), then relative(z, that): rotate differences into each frame
+        d = pj[:, :2] - pi[:, :2]
+        ci_, si_ = np.cos(pi[:, 2]), np.sin(pi[:, 2])
+        rel = np.column_stack([ci_ * d[:, 0] + si_ * d[:, 1], -si_ * d[:, 0] + ci_ * d[:, 1]])
+        e = rel - z[:, :2]
+        cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
+        err = np.column_stack([
+            cz * e[:, 0] + sz * e[:, 1],
+            -sz * e[:, 0] + cz * e[:, 1],
+            wrap_angle(pj[:, 2] - pi[:, 2] - z[:, 2]),
+        ])
+        return np.einsum('kij,kj->ki', w, err).ravel()
 
     sparsity = lil_matrix((3 * len(constraints), 3 * len(free)), dtype=int)
     for k, c in enumerate(constraints):

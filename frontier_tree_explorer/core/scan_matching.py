@@ -529,9 +529,13 @@ def surface_normals(
     count = weight.sum(axis=1, keepdims=True)
     mean = (near * weight[..., None]).sum(axis=1) / count
     local = (near - mean[:, None, :]) * weight[..., None]
-    scatter = np.einsum('nki,nkj->nij', local, local)
-    _, vecs = np.linalg.eigh(scatter)  # ascending: column 0 is the normal
-    normals = vecs[:, :, 0]
+    sxx = np.einsum('nk,nk->n', local[..., 0], local[..., 0])
+    syy = np.einsum('nk,nk->n', local[..., 1], local[..., 1])
+    sxy = np.einsum('nk,nk->n', local[..., 0], local[..., 1])
+    # the principal direction of the 2 x 2 scatter in closed form (a stacked eigh is slower);
+    # the normal is perpendicular to it
+    along = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    normals = np.column_stack([-np.sin(along), np.cos(along)])
     towards_origin = np.einsum('ni,ni->n', normals, -pts) < 0
     normals[towards_origin] *= -1.0
     return normals, count[:, 0] >= 3

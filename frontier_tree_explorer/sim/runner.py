@@ -214,9 +214,14 @@ def _false_loop_closings(explorer: Explorer, node_truth, true_at_step) -> int:
     """Count loop closings whose observation disagrees with the ground truth."""
     count = 0
     for closure in explorer.loop_closures:
-        if closure.node not in node_truth or closure.step not in true_at_step:
+        if closure.kind == 'final':  # two stored clouds: node ``current`` in node ``node``
+            if closure.node not in node_truth or closure.current not in node_truth:
+                continue
+            truth = relative(node_truth[closure.node], node_truth[closure.current])
+        elif closure.node not in node_truth or closure.step not in true_at_step:
             continue
-        truth = relative(node_truth[closure.node], true_at_step[closure.step])
+        else:
+            truth = relative(node_truth[closure.node], true_at_step[closure.step])
         err_t = float(np.hypot(*(closure.z[:2] - truth[:2])))
         err_r = abs(float(wrap_angle(closure.z[2] - truth[2])))
         if err_t > FALSE_LOOP_TRANSLATION or err_r > FALSE_LOOP_ROTATION:

@@ -160,3 +160,43 @@ def test_render_map_draws_on_a_given_lattice_and_refines_when_complete() -> None
     assert (states[4, 5:65] == OCCUPIED).mean() > 0.9  # the south wall (y = -2 m) in row 4
     moved = explorer.render_map(np.array([0.5, 0.0, 0.0]), like=like)
     assert moved.states(0.42, 0.65)[25, 40] == FREE
+
+
+def test_after_a_bump_the_next_path_keeps_off_what_the_robot_hit() -> None:
+    """A pillar the node's map lacks stops the robot: the new path goes round it."""
+    cloud = _room_cloud()
+    open_side = cloud[:, 0] > 2.9
+    angles = np.linspace(-0.5, 0.5, 60)
+    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    explorer = Explorer(ExplorerConfig())
+    first = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    assert np.hypot(*(first.path - np.array([0.45, 0.0])).T).min() < 0.1  # where the pillar is
+    explorer.report_unreachable()
+    ys = np.linspace(-0.1, 0.1, 11)
+    pillar = np.column_stack([np.full_like(ys, 0.33), ys])  # its west face, 0.33 m ahead
+    again = explorer.step(Observation(np.vstack([cloud[~open_side], pillar]), free_ends,
+                                      np.zeros(3)))
+    assert again.target_node == first.target_node
+    gap = np.hypot(*(again.path[:, None, :] - pillar[None, :, :]).transpose(2, 0, 1)).min()
+    assert gap > ExplorerConfig().robot.radius - 0.05
+
+
+def test_join_maps_leaves_one_map_and_records_the_match() -> None:
+    """Two visited nodes on their own maps are joined on completion, matched by their clouds."""
+    explorer = Explorer(ExplorerConfig())
+    cloud = _room_cloud()
+    open_side = cloud[:, 0] > 2.9
+    angles = np.linspace(-0.5, 0.5, 60)
+    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    first = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    goal = first.goal_pose
+    # arrive at the child (odometry exact): the same room seen from there
+    seen = transform_points(np.array([-goal[0], -goal[1], 0.0]), cloud[~open_side])
+    explorer.step(Observation(
+        transform_points([0.0, 0.0, -goal[2]], seen), free_ends, np.array(goal)
+    ))
+    assert len(explorer.tree.maps) == 2
+    explorer._join_maps()
+    assert len(explorer.tree.maps) == 1
+    final = [c for c in explorer.loop_closures if c.kind == 'final']
+    assert final and np.hypot(*(final[0].z[:2] - goal[:2])) < 0.05
