@@ -422,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         '--coverage-every', type=int, default=1, metavar='N',
-        help='record the coverage every N decision steps for the curves (1)',
+        help='record the coverage every N decision steps for the curves (1; 0: no curves)',
     )
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     return parser
@@ -436,8 +436,8 @@ def _prepare(args: argparse.Namespace) -> tuple[Any, list[Job], list[str]]:
     if args.jobs < 1:
         msg = f'--jobs must be >= 1, got {args.jobs}'
         raise CliError(msg)
-    if args.coverage_every < 1:
-        msg = f'--coverage-every must be >= 1, got {args.coverage_every}'
+    if args.coverage_every < 0:
+        msg = f'--coverage-every must be >= 0, got {args.coverage_every}'
         raise CliError(msg)
     starts = parse_starts(args.starts)
     strategies = parse_strategies(args.strategies)

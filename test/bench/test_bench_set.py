@@ -1,0 +1,48 @@
+"""bench/bench_set.py: the benchmark set read from BENCHMARK.md, and the targets summed up."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parents[2] / 'bench'
+sys.path.insert(0, str(BENCH))
+
+import bench_set  # noqa: E402
+
+
+def test_benchmark_set_reads_the_first_table_only(tmp_path: Path) -> None:
+    (tmp_path / 'BENCHMARK.md').write_text(
+        '# Maps\n\n## Benchmark set (x)\n\n| map | size |\n|---|---|\n| a/room | 25 m |\n'
+        '| b/house | 19 m |\n\n## Scale set\n\n| map | size |\n|---|---|\n| c/big | 1 km |\n'
+    )
+    assert bench_set.benchmark_set(tmp_path) == [
+        str(tmp_path / 'a/room.yaml'), str(tmp_path / 'b/house.yaml')
+    ]
+    assert bench_set.benchmark_set(tmp_path / 'absent') == []
+
+
+def _run(strategy: str, coverage: float, maps: int = 1, completed: bool = True) -> dict:
+    summary = {'completed': completed, 'coverage': coverage, 'local_maps_final': maps,
+               'travel_distance_m': 100.0}
+    return {'strategy': strategy, 'ok': True, 'summary': summary}
+
+
+def test_summarize_checks_every_target(tmp_path: Path) -> None:
+    (tmp_path / 'good').mkdir()
+    (tmp_path / 'good' / 'results.json').write_text(json.dumps({
+        'strategies': ['bfs', 'dfs'],
+        'runs': [_run('bfs', 0.995), _run('bfs', 0.991), _run('dfs', 0.992, maps=3)],
+    }))
+    table, ok = bench_set.summarize(tmp_path, ['good'])
+    assert ok  # DFS may end with several maps; BFS may not
+    assert '| good | bfs | 2/2 | 0.993 / 0.991 | 2/2 | 2/2 | 100 |' in table
+    (tmp_path / 'low').mkdir()
+    (tmp_path / 'low' / 'results.json').write_text(json.dumps({
+        'strategies': ['bfs'], 'runs': [_run('bfs', 0.98), _run('bfs', 0.995, maps=2)],
+    }))
+    assert '| low | bfs | 2/2 | 0.988 / 0.980 | 1/2 | 1/2 | 100 |' in bench_set.summarize(
+        tmp_path, ['low'])[0]
+    assert not bench_set.summarize(tmp_path, ['low'])[1]
+    assert not bench_set.summarize(tmp_path, ['missing'])[1]  # a map not run is not a pass
