@@ -107,9 +107,13 @@ class LocalGrid:
 
         Every cell a beam passes through gets ``log_odds_free`` once per beam, except the end cell
         of a hit, which gets ``log_odds_occupied``; a free endpoint clears its whole beam including
-        its end cell. Beams are clipped to the grid: a hit outside still clears the part of its
-        beam on the grid (but marks nothing occupied). The result is clamped to
-        ``[log_odds_min, log_odds_max]``. All in the grid's frame; non-finite targets are ignored.
+        its end cell. A cell that a beam of this scan hits is not cleared by the others (the hit
+        takes precedence, as in OctoMap's scan insertion): at a grazing angle a wall's cells are
+        crossed by the beams that hit the wall further on, and clearing them eroded the walls
+        (on one simulated room half the wall cells read free). Beams are clipped to the grid: a
+        hit outside still clears the part of its beam on the grid (but marks nothing occupied).
+        The result is clamped to ``[log_odds_min, log_odds_max]``. All in the grid's frame;
+        non-finite targets are ignored.
 
         The traversal is exact (every cell the segment touches, see ``_traverse``) and vectorised
         over all beams at once.
@@ -155,7 +159,11 @@ class LocalGrid:
         end_flat = end_row[keep] * cols + end_col[keep]
         free_cells = _traverse(su, sv, eu, ev, rows, cols, np.where(excl_end, end_flat, -1))
         occ_cells = (end_row * cols + end_col)[occupied]
-        # in place on the touched cells (np.add.at), then clamp: no grid-sized temporaries
+        if occ_cells.size:
+            hit = np.zeros(rows * cols, dtype=bool)
+            hit[occ_cells] = True
+            free_cells = free_cells[~hit[free_cells]]
+        # in place on the touched cells (np.add.at), then clamp: no float grid-sized temporaries
         flat_grid = self.log_odds.reshape(-1)
         if not np.shares_memory(flat_grid, self.log_odds):
             flat_grid = np.ascontiguousarray(self.log_odds).reshape(-1)

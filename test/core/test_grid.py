@@ -327,3 +327,13 @@ def test_free_side_points_from_a_wall_to_where_it_was_seen_from() -> None:
     assert sides[0, 0] == pytest.approx(0.0, abs=1e-6)
     assert sides[0, 1] < -0.5  # towards smaller rows, i.e. -y
     assert sides[1] == pytest.approx([0.0, 0.0])  # two-sided: no preferred face
+
+
+def test_a_wall_seen_at_a_grazing_angle_stays_occupied() -> None:
+    """Beams hitting a wall further on cross its nearer cells: the hits still win there."""
+    grid = LocalGrid.empty(8.0, 0.05)
+    xs = np.arange(1.0, 7.0, 0.01)
+    wall = np.column_stack([xs, np.full_like(xs, 0.62)])  # inside a row of cells, seen from (0, 0)
+    grid.insert_scan(np.zeros(2), wall, None, hit_depth=0.025, **LO)
+    cells = np.unique(grid.world_to_cell(wall), axis=0)
+    assert (grid.log_odds[cells[:, 0], cells[:, 1]] > 0).all()
