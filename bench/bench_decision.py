@@ -141,7 +141,8 @@ def hall_run(map_name: str = 'hall', strategy: str = 'bfs', start_index: int = 0
         steps.append((seen['max_id'] + 1, float(dec.decision_time_ms)))
 
     result = run_exploration(gt, config, start, on_step=on_step)
-    return {'summary': result.summary, 'steps': steps, 'map': gt.name}
+    return {'summary': result.summary, 'steps': steps, 'map': gt.name,
+            'scoring_s': result.scoring_time_s}
 
 
 def binned(steps: list[tuple[int, float]]) -> list[tuple[str, int, float]]:
@@ -191,6 +192,8 @@ def format_run(run: dict) -> list[str]:
         f"  real-time factor {rtf:.1f} (sim {s['sim_time_s']:.0f} s / wall "
         f"{s['wall_time_s']:.1f} s) vs target >= {TARGET_RTF:.0f}: "
         + ('PASS' if rtf >= TARGET_RTF else 'OVER'),
+        f"  without the scoring ({run['scoring_s']:.1f} s: mappable cells, coverage, IoU): "
+        f"real-time factor {s['sim_time_s'] / max(s['wall_time_s'] - run['scoring_s'], 1e-9):.1f}",
         f"  Explorer.step: median {s['decision_time_ms_median']:.1f} ms, total "
         f"{total_ms / 1e3:.1f} s = {100 * total_ms / 1e3 / max(s['wall_time_s'], 1e-9):.0f} % "
         'of the wall time',

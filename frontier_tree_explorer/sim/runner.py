@@ -54,6 +54,7 @@ class RunResult:
     coverage_curve: list[tuple[float, float]]  # (travel distance [m], coverage) per step
     start_pose: NDArray[np.float64]  # (3,) true start pose = the map frame in the world
     node_truth: dict[int, NDArray[np.float64]]  # visited node -> its true pose (3,) in the world
+    scoring_time_s: float = 0.0  # of wall_time_s, spent scoring (mappable cells, coverage, IoU)
 
 
 def observe(sim: Simulator, config: ExplorerConfig) -> Observation:
@@ -83,7 +84,9 @@ def run_exploration(
     start = as_pose(start_pose)
     sim = Simulator(gt, config, start)
     explorer = Explorer(config)
+    scoring0 = time.perf_counter()
     reachable = metrics.mappable_free(gt, start, config)
+    scoring = time.perf_counter() - scoring0
     true_path = [sim.true_pose[:2].copy()]
     true_at_step: dict[int, NDArray[np.float64]] = {}
     node_truth: dict[int, NDArray[np.float64]] = {}
@@ -101,7 +104,9 @@ def run_exploration(
             node_truth[current] = sim.true_pose.copy()
         decision_ms.append(decision.decision_time_ms)
         if coverage_every and explorer.steps % coverage_every == 0:
+            scoring0 = time.perf_counter()
             curve.append((travel_m, _coverage(explorer, config, gt, start, reachable)))
+            scoring += time.perf_counter() - scoring0
         if on_step is not None:
             on_step(explorer.steps, decision)
         if decision.complete or decision.target_node is None:
@@ -111,6 +116,7 @@ def run_exploration(
         movements += 1
         if not reached:
             explorer.report_unreachable()
+    scoring0 = time.perf_counter()
     final_coverage = _coverage(explorer, config, gt, start, reachable)
     if coverage_every:
         curve.append((travel_m, final_coverage))
@@ -135,9 +141,10 @@ def run_exploration(
         'decisions': explorer.steps,
         'decision_time_ms_median': float(np.median(decision_ms)) if decision_ms else 0.0,
         'sim_time_s': float(sim.time),
-        'wall_time_s': time.perf_counter() - wall0,
     }
-    return RunResult(summary, explorer, np.array(true_path), curve, start, node_truth)
+    scoring += time.perf_counter() - scoring0
+    summary['wall_time_s'] = time.perf_counter() - wall0
+    return RunResult(summary, explorer, np.array(true_path), curve, start, node_truth, scoring)
 
 
 def _follow_with_tracking(
