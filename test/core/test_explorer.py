@@ -22,6 +22,13 @@ def _room_cloud(width: float = 6.0, height: float = 4.0, step: float = 0.02) -> 
     ])
 
 
+def _open_room() -> tuple[np.ndarray, np.ndarray]:
+    """The room without its east wall, and the free beam ends (8 m) out through that side."""
+    cloud = _room_cloud()
+    angles = np.linspace(-0.5, 0.5, 60)
+    return cloud[cloud[:, 0] <= 2.9], 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+
+
 def test_a_closed_room_seen_whole_is_complete_at_once() -> None:
     explorer = Explorer(ExplorerConfig())
     decision = explorer.step(Observation(_room_cloud(), np.zeros((0, 2)), np.zeros(3)))
@@ -31,12 +38,9 @@ def test_a_closed_room_seen_whole_is_complete_at_once() -> None:
 
 
 def test_an_open_side_gives_a_child_and_a_path_to_it() -> None:
-    cloud = _room_cloud()
-    open_side = cloud[:, 0] > 2.9  # drop the east wall: free beams out to 8 m there
-    angles = np.linspace(-0.5, 0.5, 60)
-    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    room, free_ends = _open_room()  # the east side open: free beams out to 8 m
     explorer = Explorer(ExplorerConfig())
-    decision = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    decision = explorer.step(Observation(room, free_ends, np.zeros(3)))
     assert not decision.complete
     target = decision.target_node
     assert target is not None and explorer.tree.nodes[target].parent == 0
@@ -47,13 +51,10 @@ def test_an_open_side_gives_a_child_and_a_path_to_it() -> None:
 
 
 def test_path_is_in_the_odometry_frame() -> None:
-    cloud = _room_cloud()
-    open_side = cloud[:, 0] > 2.9
-    angles = np.linspace(-0.5, 0.5, 60)
-    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    room, free_ends = _open_room()  # the east side open: free beams out to 8 m
     odom = np.array([10.0, -5.0, np.pi / 2])
     explorer = Explorer(ExplorerConfig())
-    decision = explorer.step(Observation(cloud[~open_side], free_ends, odom))
+    decision = explorer.step(Observation(room, free_ends, odom))
     # the open side is the robot's +x, i.e. odometry +y
     assert decision.path[0] == pytest.approx(odom[:2], abs=0.1)
     assert decision.goal_pose[1] > odom[1] + 2.5
@@ -94,12 +95,9 @@ def test_corridor_correction_ignores_an_end_wall_only_the_new_scan_sees() -> Non
 
 
 def test_report_unreachable_marks_the_target() -> None:
-    cloud = _room_cloud()
-    open_side = cloud[:, 0] > 2.9
-    angles = np.linspace(-0.5, 0.5, 60)
-    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    room, free_ends = _open_room()  # the east side open: free beams out to 8 m
     explorer = Explorer(ExplorerConfig())
-    obs = Observation(cloud[~open_side], free_ends, np.zeros(3))
+    obs = Observation(room, free_ends, np.zeros(3))
     decision = explorer.step(obs)
     target = decision.target_node
     # the first block is retried (from where the robot stands), the second marks the node
@@ -128,15 +126,12 @@ def test_connected_groups_splits_a_mask_into_8_connected_groups() -> None:
 
 def test_after_a_bump_at_a_wall_the_path_first_backs_out_of_it() -> None:
     """Blocked with the north wall 0.3 m away: the next path starts by moving away from it."""
-    cloud = _room_cloud()
-    open_side = cloud[:, 0] > 2.9
-    angles = np.linspace(-0.5, 0.5, 60)
-    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    room, free_ends = _open_room()  # the east side open: free beams out to 8 m
     explorer = Explorer(ExplorerConfig())
-    first = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    first = explorer.step(Observation(room, free_ends, np.zeros(3)))
     explorer.report_unreachable()
     # the robot is now 1.7 m further north (odometry says so), 0.3 m from the north wall
-    shifted = cloud[~open_side] - np.array([0.0, 1.7])
+    shifted = room - np.array([0.0, 1.7])
     again = explorer.step(Observation(shifted, free_ends - np.array([0.0, 1.7]),
                                       np.array([0.0, 1.7, 0.0])))
     assert again.target_node == first.target_node
@@ -164,17 +159,14 @@ def test_render_map_draws_on_a_given_lattice_and_refines_when_complete() -> None
 
 def test_after_a_bump_the_next_path_keeps_off_what_the_robot_hit() -> None:
     """A pillar the node's map lacks stops the robot: the new path goes round it."""
-    cloud = _room_cloud()
-    open_side = cloud[:, 0] > 2.9
-    angles = np.linspace(-0.5, 0.5, 60)
-    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    room, free_ends = _open_room()  # the east side open: free beams out to 8 m
     explorer = Explorer(ExplorerConfig())
-    first = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    first = explorer.step(Observation(room, free_ends, np.zeros(3)))
     assert np.hypot(*(first.path - np.array([0.45, 0.0])).T).min() < 0.1  # where the pillar is
     explorer.report_unreachable()
     ys = np.linspace(-0.1, 0.1, 11)
     pillar = np.column_stack([np.full_like(ys, 0.33), ys])  # its west face, 0.33 m ahead
-    again = explorer.step(Observation(np.vstack([cloud[~open_side], pillar]), free_ends,
+    again = explorer.step(Observation(np.vstack([room, pillar]), free_ends,
                                       np.zeros(3)))
     assert again.target_node == first.target_node
     gap = np.hypot(*(again.path[:, None, :] - pillar[None, :, :]).transpose(2, 0, 1)).min()
@@ -184,14 +176,11 @@ def test_after_a_bump_the_next_path_keeps_off_what_the_robot_hit() -> None:
 def test_join_maps_leaves_one_map_and_records_the_match() -> None:
     """Two visited nodes on their own maps are joined on completion, matched by their clouds."""
     explorer = Explorer(ExplorerConfig())
-    cloud = _room_cloud()
-    open_side = cloud[:, 0] > 2.9
-    angles = np.linspace(-0.5, 0.5, 60)
-    free_ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
-    first = explorer.step(Observation(cloud[~open_side], free_ends, np.zeros(3)))
+    room, free_ends = _open_room()  # the east side open: free beams out to 8 m
+    first = explorer.step(Observation(room, free_ends, np.zeros(3)))
     goal = first.goal_pose
     # arrive at the child (odometry exact): the same room seen from there
-    seen = transform_points(np.array([-goal[0], -goal[1], 0.0]), cloud[~open_side])
+    seen = transform_points(np.array([-goal[0], -goal[1], 0.0]), room)
     explorer.step(Observation(
         transform_points([0.0, 0.0, -goal[2]], seen), free_ends, np.array(goal)
     ))
