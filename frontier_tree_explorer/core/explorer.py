@@ -1027,10 +1027,11 @@ class Explorer:
 
     def _bump_cells(self, grid: LocalGrid, map_in_root: NDArray[np.float64]) -> NDArray[np.int64]:
         """The ``(K, 2)`` cells of ``grid`` that remembered bumps block (robot's radius round)."""
-        if not self._bumps:
-            return np.zeros((0, 2), dtype=np.int64)
         poses = self._poses()
-        pts = np.vstack([transform_points(poses[n], p) for n, p in self._bumps if n in poses])
+        kept = [transform_points(poses[n], p) for n, p in self._bumps if n in poses]
+        if not kept:
+            return np.zeros((0, 2), dtype=np.int64)
+        pts = np.vstack(kept)
         cells = grid.world_to_cell(transform_points(inverse(map_in_root), pts))
         k = int(self.config.robot.radius / grid.resolution)
         dr, dc = np.mgrid[-k:k + 1, -k:k + 1]
