@@ -28,7 +28,7 @@ explorer:
     grid.free_probability: 0.42
     # frontier nodes (polar histogram)
     frontier.bin_width_deg: 5.0       # [deg]
-    frontier.min_group_cells: 16     # smaller groups (0.8 m) are dropped
+    frontier.min_group_cells: 16     # shorter groups (extent under 0.8 m) are dropped
     frontier.standoff: 0.5            # [m]
     # loop closing (paper 3.2)
     loop_closing.max_bhattacharyya: 0.12

@@ -64,7 +64,7 @@ class FrontierConfig:
     """Frontier detection and polar-histogram segmentation into frontier nodes (§3.1)."""
 
     bin_width_deg: float = 5.0  # polar histogram bin [deg]
-    min_group_cells: int = 16  # groups with fewer frontier cells (0.8 m) are dropped
+    min_group_cells: int = 16  # shorter groups (extent, 0.8 m) are dropped
     standoff: float = 0.5  # the representative point stands this far inside free space [m]
 
 

@@ -1134,7 +1134,7 @@ class Explorer:
         reach = np.argwhere(component)
         new: list[int] = []
         for cells in connected_groups(mask):
-            if len(cells) < cfg.frontier.min_group_cells or not len(reach):
+            if fr.extent_cells(cells) < cfg.frontier.min_group_cells or not len(reach):
                 continue
             middle = cells[np.argmin(np.hypot(*(cells - cells.mean(axis=0)).T))]
             rep_cell = reach[np.argmin(np.hypot(*(reach - middle).T))]
@@ -1147,7 +1147,7 @@ class Explorer:
             parent = min(visited, key=lambda n: float(np.hypot(*(poses[n][:2] - rep))))
             local = transform_points(inverse(poses[parent]), rep)[0]
             pose = np.array([local[0], local[1], math.atan2(local[1], local[0])])
-            size_m = len(cells) * grid.resolution
+            size_m = fr.extent_cells(cells) * grid.resolution
             child = self.tree.add_child(parent, pose, float(np.hypot(*local)), size_m)
             self._frontier_points[child] = transform_points(
                 inverse(poses[parent]), grid.cell_to_world(middle[None, :])

@@ -17,7 +17,10 @@ Segmentation (§3.1, the paper's ref. 21 gives no numbers; our rule):
    8-connectivity, so frontier cells within ``2 link_cells + 1`` cells (Chebyshev) of each other
    are linked; a group is a (bin group, linked component) pair. Two frontiers in one direction at
    different ranges are therefore two groups, and one curved frontier stays one group.
-3. Groups with fewer than ``min_group_cells`` cells are dropped.
+3. Groups shorter than ``min_group_cells`` cells are dropped, the length being the group's
+   extent (``extent_cells``: its bounding box's diagonal plus one cell), not its cell count: a
+   door seen at a slant leaves a diagonal frontier of 12 cells that spans 0.85 m, while a
+   two-cell-thick frontier of 16 cells spans 0.4 m.
 4. Representative: the group's *middle* is its frontier cell nearest to its centroid; the ideal
    point lies ``standoff`` [m] from the middle toward the robot. The representative is the cell
    nearest to that point (less half its clearance, capped at ``standoff``, when a clearance map is
@@ -62,7 +65,7 @@ class FrontierGroup:
 
     cells: NDArray[np.int64]  # (K, 2) [row, col] frontier cells
     size: int  # K [cells]
-    size_m: float  # extent along the frontier, K * resolution [m]
+    size_m: float  # extent of the frontier (``extent_cells``) [m]
     centroid: NDArray[np.float64]  # (2,) mean of the cell centres [m]
     middle: NDArray[np.float64]  # (2,) centre of the frontier cell nearest the centroid [m]
     representative: NDArray[np.float64]  # (2,) traversable, reachable point standing off [m]
@@ -78,9 +81,18 @@ class SegmentationStats:
     frontier_cells: int = 0  # frontier cells given
     occupied_bins: int = 0  # non-empty polar-histogram bins
     groups_found: int = 0  # groups before any were dropped
-    dropped_small: int = 0  # groups with fewer than min_group_cells cells
+    dropped_small: int = 0  # groups shorter than min_group_cells cells (extent_cells)
     dropped_no_representative: int = 0  # groups without a traversable reachable point
     groups: int = 0  # groups returned
+
+
+def extent_cells(cells: ArrayLike) -> float:
+    """The extent [cells] of a group of ``(K, 2)`` cells: its bounding box's diagonal plus one."""
+    c = np.asarray(cells).reshape(-1, 2)
+    if len(c) == 0:
+        return 0.0
+    span = c.max(axis=0) - c.min(axis=0)
+    return float(math.hypot(span[0], span[1])) + 1.0
 
 
 def _check_states(states: ArrayLike) -> NDArray[np.int8]:
@@ -341,11 +353,12 @@ def segment_frontiers_with_stats(
     radius_cells = int(math.ceil(standoff / grid.resolution)) + search_margin_cells
     groups: list[tuple[float, FrontierGroup]] = []
     for gi, n in enumerate(counts):
-        if n < min_group_cells:  # 3. too small
-            stats.dropped_small += 1
-            continue
         idx = order[bounds[gi] : bounds[gi + 1]]
         gcells, gxy, gbear = cells[idx], xy[idx], bearing[idx]
+        extent = extent_cells(gcells)
+        if extent < min_group_cells:  # 3. too short
+            stats.dropped_small += 1
+            continue
         centroid = gxy.mean(axis=0)
         m = int(np.argmin(np.sum((gxy - centroid) ** 2, axis=1)))
         middle = gxy[m]
@@ -367,7 +380,7 @@ def segment_frontiers_with_stats(
         group = FrontierGroup(
             cells=gcells,
             size=int(n),
-            size_m=float(n) * grid.resolution,
+            size_m=extent * grid.resolution,
             centroid=centroid,
             middle=middle,
             representative=grid.cell_to_world(rep)[0],

@@ -357,3 +357,14 @@ def test_frontier_all_around_the_robot_is_one_group():
     first, last = groups[0].bearing_range
     assert np.mod(last - first, 2 * math.pi) > math.radians(350)
     assert_representatives_ok(groups, trav, (20, 20))
+
+
+def test_extent_counts_a_diagonal_frontier_by_its_length_not_its_cells() -> None:
+    from frontier_tree_explorer.core.frontiers import extent_cells
+
+    diagonal = np.column_stack([np.arange(12), np.arange(12)])  # 12 cells, 0.8 m at 0.05 m
+    assert extent_cells(diagonal) == pytest.approx(11 * np.sqrt(2) + 1)
+    assert extent_cells(diagonal) >= 16
+    thick = np.array([[r, c] for r in range(2) for c in range(8)])  # 16 cells, 0.4 m long
+    assert extent_cells(thick) < 9
+    assert extent_cells(np.zeros((0, 2))) == 0.0
