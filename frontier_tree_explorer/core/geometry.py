@@ -44,6 +44,17 @@ def relative(a: ArrayLike, b: ArrayLike) -> Pose:
     return compose(inverse(a), b)
 
 
+def relative_many(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
+    """``relative`` row by row: the pose of each ``b[k]`` in the frame of ``a[k]``, both (K, 3)."""
+    a = np.asarray(a, dtype=float).reshape(-1, 3)
+    b = np.asarray(b, dtype=float).reshape(-1, 3)
+    d = b[:, :2] - a[:, :2]
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    return np.column_stack([
+        c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], wrap_angle(b[:, 2] - a[:, 2])
+    ])
+
+
 def compose_jacobians(
     a: ArrayLike, b: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

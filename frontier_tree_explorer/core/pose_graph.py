@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 from frontier_tree_explorer.core import scan_matching as sm
 from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.errors import ScanMatchError
-from frontier_tree_explorer.core.geometry import relative, wrap_angle
+from frontier_tree_explorer.core.geometry import relative, relative_many, wrap_angle
 
 # Standard deviations of a pairwise match along a pinned direction [m] and of its heading [rad].
 MATCH_SIGMA_M = 0.02
@@ -166,18 +166,7 @@ def optimize(
     def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
         p = base.copy()
         p[free_rows] = x.reshape(-1, 3)
-        pi, pj = p[ci], p[cj]
-        # relative(P_i, P_j), then relative(z, that): rotate differences into each frame
-        d = pj[:, :2] - pi[:, :2]
-        ci_, si_ = np.cos(pi[:, 2]), np.sin(pi[:, 2])
-        rel = np.column_stack([ci_ * d[:, 0] + si_ * d[:, 1], -si_ * d[:, 0] + ci_ * d[:, 1]])
-        e = rel - z[:, :2]
-        cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
-        err = np.column_stack([
-            cz * e[:, 0] + sz * e[:, 1],
-            -sz * e[:, 0] + cz * e[:, 1],
-            wrap_angle(pj[:, 2] - pi[:, 2] - z[:, 2]),
-        ])
+        err = relative_many(z, relative_many(p[ci], p[cj]))
         return np.einsum('kij,kj->ki', w, err).ravel()
 
     sparsity = lil_matrix((3 * len(constraints), 3 * len(free)), dtype=int)

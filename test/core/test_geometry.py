@@ -14,6 +14,7 @@ from frontier_tree_explorer.core.geometry import (
     compose_many,
     inverse,
     relative,
+    relative_many,
     rotation_matrix,
     transform_points,
     wrap_angle,
@@ -110,3 +111,12 @@ def test_compose_jacobians_match_finite_differences(a, b):
         num_b[:, i] = diff / (2 * eps)
     np.testing.assert_allclose(j_a, num_a, atol=1e-5)
     np.testing.assert_allclose(j_b, num_b, atol=1e-5)
+
+
+def test_relative_many_is_relative_row_by_row() -> None:
+    rng = np.random.default_rng(7)
+    a = rng.uniform(-5, 5, (20, 3))
+    b = rng.uniform(-5, 5, (20, 3))
+    many = relative_many(a, b)
+    for k in range(20):
+        assert many[k] == pytest.approx(relative(a[k], b[k]), abs=1e-12)
