@@ -123,6 +123,7 @@ class ExploreConfig:
 
     strategy: str = 'bfs'  # bfs | dfs | nearest
     bfs_fallback: str = 'nearest'  # BFS rule 3: nearest node | depth (shallowest, DESIGN §2.9)
+    induce_from_last_sibling: bool = True  # BFS: match the parent's map from its last child first
     max_steps: int = 400  # decision steps before giving up
     potential_scale: float = 3.0  # nearest-frontier cost weight on distance (explore_lite)
     gain_scale: float = 1.0  # nearest-frontier cost weight on frontier size (explore_lite)

@@ -431,9 +431,29 @@ class Explorer:
         poses = self._poses()
         here_root = compose(poses[node], est)
         anchor = self._nearest_visited(here_root[:2])
+        guess = relative(poses[anchor], here_root)  # the robot in the anchor node's frame
+        result = self._match_on_map(anchor, cloud, guess, tracking=not wide)
+        if result is None:
+            return est
+        return compose(relative(poses[node], poses[anchor]), result.transform)
+
+    def _match_on_map(
+        self,
+        anchor: int,
+        cloud: NDArray[np.float64],
+        guess: NDArray[np.float64],
+        *,
+        tracking: bool,
+    ) -> sm.MatchResult | None:
+        """Match ``cloud`` against the walls of ``anchor``'s local map near ``guess``.
+
+        ``guess`` and the result's transform are robot poses in ``anchor``'s frame. The reference
+        is the map's occupied cells within sensor range whose free side faces the robot, and the
+        ratio the share of the scan's points on known cells that the map explains
+        (``_explained``). None when too few walls are in range or no match is accepted.
+        """
         rec = self.tree.map_of(anchor)
         anchor_on_map = rec.poses[anchor]
-        guess = relative(poses[anchor], here_root)  # the robot in the anchor node's frame
         points, sides = self._occupied_points(rec.id)
         here = compose(anchor_on_map, guess)
         near = np.hypot(*(points - here[:2]).T) < self.config.scan.max_range + 1.0
@@ -443,17 +463,14 @@ class Explorer:
         if np.count_nonzero(facing) >= 10:
             near = facing
         if np.count_nonzero(near) < 10:
-            return est
+            return None
         reference = transform_points(inverse(anchor_on_map), points[near])
         known = (rec.grid, self._map_states(rec.id) != UNKNOWN, inverse(anchor_on_map))
-        result = self._match_points(
-            reference, cloud, guess, tracking=not wide, known=known
-        )
-        if result is None:
-            return est
-        LOG.debug('localized on map %d at node %d (ratio %.2f)', rec.id, anchor,
-                  result.matching_ratio)
-        return compose(relative(poses[node], poses[anchor]), result.transform)
+        result = self._match_points(reference, cloud, guess, tracking=tracking, known=known)
+        if result is not None:
+            LOG.debug('matched on map %d at node %d (ratio %.2f)', rec.id, anchor,
+                      result.matching_ratio)
+        return result
 
     def _nearest_visited(self, xy: NDArray[np.float64]) -> int:
         """The visited node nearest to the root-frame point ``xy`` (2,)."""
@@ -546,7 +563,43 @@ class Explorer:
             loop = self._close_loop(closure.node, node, closure.z, extra=None)
             closure.residual_before = loop
             self.loop_closures.append(closure)
-        return closure, new_nodes
+        induced = self._induce_from_last_sibling(node)
+        return closure or induced, new_nodes
+
+    def _induce_from_last_sibling(self, node: int) -> LoopClosure | None:
+        """BFS: close the parent's loop from its last sibling, without going back (if it can).
+
+        BFS would next return to the parent to match its cloud (induced loop closing, §4). The
+        robot just drove from the parent's other children, so odometry knows where it is on the
+        parent's map: a localization there (``_match_on_map``, the tracking tolerances) is the
+        same loop observation, and the return trip is saved when it is accepted. Beyond the
+        paper (``explore.induce_from_last_sibling``); the return still happens when it is not.
+        """
+        explore = self.config.explore
+        if explore.strategy != 'bfs' or not explore.induce_from_last_sibling:
+            return None
+        parent = self.tree.nodes[node].parent
+        if parent is None or self.tree.loop_closed(parent) or self.tree.unvisited_siblings(node):
+            return None
+        poses = self._poses()
+        guess = relative(poses[parent], poses[node])  # the robot (at node) in the parent's frame
+        grid = self._grids[parent]
+        cfg = self.config.grid
+        known = (grid, grid.states(cfg.free_probability, cfg.occupied_probability) != UNKNOWN,
+                 np.zeros(3))
+        result = self._match_points(
+            self.tree.nodes[parent].cloud, self.tree.nodes[node].cloud, guess,
+            tracking=True, known=known, faces=True,
+        )
+        if result is None:
+            return None
+        residual = self._close_loop(parent, node, result.transform, extra=None)
+        closure = LoopClosure(
+            'induced', parent, node, result.transform, result.matching_ratio, self.steps, residual
+        )
+        self.loop_closures.append(closure)
+        LOG.info('induced loop closing at node %d from its child %d', parent, node)
+        return closure
 
     def _arrive_revisit(
         self, node: int, cloud: NDArray[np.float64], est: NDArray[np.float64]
@@ -736,6 +789,7 @@ class Explorer:
         *,
         tracking: bool = False,
         known: tuple[LocalGrid, NDArray[np.bool_], NDArray[np.float64]] | None = None,
+        faces: bool | None = None,
     ) -> sm.MatchResult | None:
         """ICP of ``cloud`` against ``reference`` from ``guess``; the result if accepted.
 
@@ -763,7 +817,7 @@ class Explorer:
                 reference, cloud, guess,
                 correspondence_distance=lc.correspondence_distance,
                 voxel_pyramid=lc.voxel_pyramid,
-                both_clouds=known is None,  # a node's cloud, not a map's cells
+                both_clouds=known is None if faces is None else faces,
             )
         except ScanMatchError as exc:
             LOG.info('scan matching failed: %s', exc)

@@ -175,7 +175,8 @@ def test_after_a_bump_the_next_path_keeps_off_what_the_robot_hit() -> None:
 
 def test_join_maps_leaves_one_map_and_records_the_match() -> None:
     """Two visited nodes on their own maps are joined on completion, matched by their clouds."""
-    explorer = Explorer(ExplorerConfig())
+    # (without the closing from the last sibling, which would join them on arrival)
+    explorer = Explorer(ExplorerConfig().replace(explore__induce_from_last_sibling=False))
     room, free_ends = _open_room()  # the east side open: free beams out to 8 m
     first = explorer.step(Observation(room, free_ends, np.zeros(3)))
     goal = first.goal_pose

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from frontier_tree_explorer.core.config import ExplorerConfig
+from frontier_tree_explorer.core.geometry import relative
 from frontier_tree_explorer.sim.maps import load_map, start_poses
 from frontier_tree_explorer.sim.runner import (
     SUMMARY_KEYS,
@@ -41,3 +42,32 @@ def test_small_room_is_explored_with_noise(strategy: str) -> None:
         assert s['local_maps_final'] == 1
     assert s['travel_distance_cells'] == pytest.approx(s['travel_distance_m'] / 0.05)
     assert len(s['local_maps_per_step']) == s['decisions']
+
+
+@pytest.mark.parametrize('from_last_sibling', [True, False])
+def test_bfs_closes_the_parents_loop_from_the_last_sibling(from_last_sibling: bool) -> None:
+    """Start 7 of the small room: the root has two children; BFS visits both.
+
+    With ``explore.induce_from_last_sibling`` the root's loop is closed on arrival at the second
+    child, by matching there, and the robot does not drive back; without it the robot returns
+    to the root for the induced loop closing (§4).
+    """
+    gt = load_map('small_room')
+    config = ExplorerConfig().replace(explore__induce_from_last_sibling=from_last_sibling)
+    reasons: list[str] = []
+    result = run_exploration(
+        gt, config, start_poses(gt, 10, config.robot.radius)[7],
+        on_step=lambda _i, d: reasons.append(d.reason),
+    )
+    assert result.summary['completed'] and result.summary['local_maps_final'] == 1
+    induced = [c for c in result.explorer.loop_closures if c.kind == 'induced']
+    assert len(induced) == 1 and induced[0].node == 0
+    assert result.summary['false_loop_closings'] == 0
+    if from_last_sibling:
+        assert 'induced_loop' not in reasons
+        sibling = induced[0].current  # the robot stood at the sibling when it matched
+        offset = relative(result.node_truth[0], result.node_truth[sibling])
+        assert np.hypot(*(induced[0].z[:2] - offset[:2])) < 0.1
+    else:
+        assert reasons.count('induced_loop') == 1
+
