@@ -1305,16 +1305,13 @@ class Explorer:
         if map_id not in self._traversable_cache:
             cfg = self.config
             grid = self.tree.maps[map_id].grid
-            states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
             radius = cfg.robot.radius + cfg.robot.inflation_margin
-            traversable, clearance = planning.inflate_with_clearance(
-                states, grid.resolution, radius
-            )
-            body = traversable | ((states == FREE) & (clearance > cfg.robot.radius))
             # the cost also keeps paths off unknown space, which may hide a wall
-            clearance = planning.clearance_map(states, grid.resolution, unknown_is_obstacle=True)
-            cost = planning.clearance_cost(clearance, radius, radius + PATH_COMFORT_CLEARANCE)
-            self._traversable_cache[map_id] = (traversable, body, cost)
+            masks = planning.plan_masks(
+                self._map_states(map_id), grid.resolution, radius, cfg.robot.radius,
+                radius + PATH_COMFORT_CLEARANCE,
+            )
+            self._traversable_cache[map_id] = (masks.traversable, masks.body, masks.cost)
         return self._traversable_cache[map_id]
 
     def _count_closures(self, kind: str) -> int:
@@ -1360,10 +1357,10 @@ class _NearestFrontier:
         grid = self.grid
         states = grid.states(cfg.grid.free_probability, cfg.grid.occupied_probability)
         radius = cfg.robot.radius + cfg.robot.inflation_margin
-        traversable, clearance = planning.inflate_with_clearance(states, grid.resolution, radius)
-        body = (states == FREE) & (clearance > cfg.robot.radius)
-        clearance = planning.clearance_map(states, grid.resolution, unknown_is_obstacle=True)
-        cost = planning.clearance_cost(clearance, radius, radius + PATH_COMFORT_CLEARANCE)
+        masks = planning.plan_masks(
+            states, grid.resolution, radius, cfg.robot.radius, radius + PATH_COMFORT_CLEARANCE
+        )
+        traversable, body, cost = masks.traversable, masks.body, masks.cost
         robot_cell = grid.world_to_cell(pose[None, :2])[0]
         traversable = planning.relax_around(
             traversable, body, robot_cell, START_RELAX / grid.resolution

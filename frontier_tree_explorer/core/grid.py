@@ -369,10 +369,49 @@ def merge_grids(
     target = LocalGrid(np.zeros(shape, dtype=np.float32), res, origin)
     total = np.zeros(shape, dtype=np.float64)
     for grid, pose in zip(grids, p, strict=True):
-        total += grid.transformed(pose, like=target, order=order).log_odds
+        # Each grid is resampled onto the part of the output it covers, not the whole output:
+        # merging a building's map with one node's map then costs about one local map.
+        sub_origin, sub_shape = _bounding_lattice([grid], [pose], res)
+        r0, c0 = (int(v) for v in np.rint((sub_origin - origin)[::-1] / res))
+        r0, c0 = max(r0, 0), max(c0, 0)
+        rows = min(sub_shape[0], shape[0] - r0)
+        cols = min(sub_shape[1], shape[1] - c0)
+        window = (slice(r0, r0 + rows), slice(c0, c0 + cols))
+        total[window] += _placed(grid, pose, target, window, order)
     np.clip(total, log_odds_min, log_odds_max, out=total)
     target.log_odds = total.astype(np.float32)
     return target
+
+
+def _placed(
+    grid: LocalGrid,
+    pose: NDArray[np.float64],
+    target: LocalGrid,
+    window: tuple[slice, slice],
+    order: int,
+) -> NDArray[np.float64]:
+    """``grid``'s log-odds placed by ``pose`` on the ``window`` cells of ``target``'s lattice.
+
+    A grid already on the lattice (no rotation, a whole number of cells away, same resolution:
+    the first map of every merge) is copied, without resampling.
+    """
+    rows, cols = window[0].stop - window[0].start, window[1].stop - window[1].start
+    origin = target.origin + target.resolution * np.array([window[1].start, window[0].start])
+    shift = (grid.origin + pose[:2] - origin) / target.resolution
+    if (
+        abs(pose[2]) < 1e-9
+        and grid.resolution == target.resolution
+        and np.allclose(shift, np.rint(shift), atol=1e-6)
+    ):
+        out = np.zeros((rows, cols))
+        dc, dr = (int(v) for v in np.rint(shift))  # output cell (r, c) = grid cell (r-dr, c-dc)
+        r_lo, r_hi = max(dr, 0), min(rows, dr + grid.shape[0])
+        c_lo, c_hi = max(dc, 0), min(cols, dc + grid.shape[1])
+        if r_lo < r_hi and c_lo < c_hi:
+            out[r_lo:r_hi, c_lo:c_hi] = grid.log_odds[r_lo - dr: r_hi - dr, c_lo - dc: c_hi - dc]
+        return out
+    like = LocalGrid(np.zeros((rows, cols), dtype=np.float32), target.resolution, origin)
+    return grid.transformed(pose, like=like, order=order).log_odds
 
 
 def _bounding_lattice(

@@ -139,6 +139,52 @@ def inflate(
     )[0]
 
 
+@dataclasses.dataclass(frozen=True)
+class PlanMasks:
+    """What a planner needs of a grid, all ``(rows, cols)``."""
+
+    traversable: NDArray[np.bool_]  # FREE with clearance > the inflation radius
+    body: NDArray[np.bool_]  # FREE with clearance > the robot's radius (the body fits)
+    cost: NDArray[np.float64]  # clearance_cost from the clearance to occupied AND unknown cells
+
+
+def known_window(states: ArrayLike) -> tuple[slice, slice]:
+    """The bounding box of a grid's known (free or occupied) cells; an empty box if none."""
+    known = np.asarray(states) != UNKNOWN
+    rows, cols = np.flatnonzero(known.any(axis=1)), np.flatnonzero(known.any(axis=0))
+    if len(rows) == 0:
+        return slice(0, 0), slice(0, 0)
+    return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+
+
+def plan_masks(
+    states: ArrayLike, resolution: float, radius: float, body_radius: float, comfort: float
+) -> PlanMasks:
+    """Return the traversable and body masks and the path cost of a grid (see ``PlanMasks``).
+
+    ``radius`` is the robot's radius plus the inflation margin, ``body_radius`` the robot's
+    radius [m]; the cost is ``clearance_cost(clearance, radius, comfort)``. The distance
+    transforms run on the bounding box of the known cells only (``known_window``), which on a
+    merged map is about half the grid: outside it every cell is unknown, so no obstacle of
+    the inflation lies there and every cell is an obstacle of the cost, and the results are the
+    same as on the whole grid.
+    """
+    s = np.asarray(states)
+    window = known_window(s)
+    inner = s[window]
+    traversable = np.zeros(s.shape, dtype=bool)
+    body = np.zeros(s.shape, dtype=bool)
+    cost = np.full(s.shape, float(clearance_cost(0.0, radius, comfort)))
+    if inner.size:
+        inner_trav, clearance = inflate_with_clearance(inner, resolution, radius)
+        traversable[window] = inner_trav
+        body[window] = (inner == FREE) & (clearance > body_radius)
+        cost[window] = clearance_cost(
+            clearance_map(inner, resolution, unknown_is_obstacle=True), radius, comfort
+        )
+    return PlanMasks(traversable, body | traversable, cost)
+
+
 def snap_to_traversable(
     traversable: ArrayLike, cell: ArrayLike, radius_cells: float = 6
 ) -> tuple[int, int] | None:

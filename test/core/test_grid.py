@@ -337,3 +337,17 @@ def test_a_wall_seen_at_a_grazing_angle_stays_occupied() -> None:
     grid.insert_scan(np.zeros(2), wall, None, hit_depth=0.025, **LO)
     cells = np.unique(grid.world_to_cell(wall), axis=0)
     assert (grid.log_odds[cells[:, 0], cells[:, 1]] > 0).all()
+
+
+@pytest.mark.parametrize('pose', [[0.0, 0.0, 0.0], [1.25, -0.5, 0.0], [0.37, 2.11, 0.7]])
+def test_merge_places_each_grid_on_its_part_as_on_the_whole_lattice(pose: list[float]) -> None:
+    """Resampling a grid onto the window it covers (or copying it when on the lattice) gives
+    the same cells as resampling it onto the whole output."""
+    rng = np.random.default_rng(5)
+    big = LocalGrid(rng.normal(size=(120, 100)).astype(np.float32), 0.05, np.array([-3.0, -2.0]))
+    small = LocalGrid(rng.normal(size=(40, 30)).astype(np.float32), 0.05, np.array([-1.0, -1.0]))
+    poses = [np.zeros(3), np.array(pose)]
+    merged = merge_grids([big, small], poses, log_odds_min=-100.0, log_odds_max=100.0)
+    pairs = zip([big, small], poses, strict=True)
+    whole = sum(g.transformed(p, like=merged).log_odds for g, p in pairs)
+    np.testing.assert_allclose(merged.log_odds, whole, atol=1e-5)

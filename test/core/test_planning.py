@@ -15,11 +15,14 @@ from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN
 from frontier_tree_explorer.core.planning import (
     GridGraph,
     astar,
+    clearance_cost,
     clearance_map,
     distance_field,
     inflate,
     inflate_with_clearance,
+    known_window,
     path_length_m,
+    plan_masks,
     snap_to_traversable,
 )
 
@@ -307,3 +310,27 @@ def test_escape_point_leads_away_from_the_wall_the_robot_touches() -> None:
     boxed = np.vstack([corner, -corner])  # walls 0.28 m away on every side: no way out
     assert escape_point(boxed, 0.3, 0.4) is None
     assert escape_point(np.zeros((0, 2)), 0.3) is None
+
+
+def test_plan_masks_on_the_known_window_equal_the_whole_grid() -> None:
+    """The distance transforms on the known cells' bounding box give the whole grid's result."""
+    rng = np.random.default_rng(3)
+    states = np.full((80, 90), UNKNOWN, dtype=np.int8)
+    inner = np.full((40, 50), FREE, dtype=np.int8)
+    inner[rng.random((40, 50)) < 0.01] = OCCUPIED  # scattered obstacles
+    inner[rng.random((40, 50)) < 0.01] = UNKNOWN
+    inner[:, 30] = OCCUPIED  # a wall with a door
+    inner[15:25, 30] = FREE
+    states[20:60, 25:75] = inner
+    res, radius, body_radius, comfort = 0.05, 0.2, 0.15, 0.4
+    masks = plan_masks(states, res, radius, body_radius, comfort)
+    traversable, clearance = inflate_with_clearance(states, res, radius)
+    body = traversable | ((states == FREE) & (clearance > body_radius))
+    cost = clearance_cost(
+        clearance_map(states, res, unknown_is_obstacle=True), radius, comfort
+    )
+    assert traversable.any() and not traversable.all()
+    np.testing.assert_array_equal(masks.traversable, traversable)
+    np.testing.assert_array_equal(masks.body, body)
+    np.testing.assert_allclose(masks.cost, cost)
+    assert known_window(np.full((5, 5), UNKNOWN)) == (slice(0, 0), slice(0, 0))
