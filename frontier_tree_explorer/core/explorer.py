@@ -90,6 +90,9 @@ ESCAPE_MARGIN = 0.03
 # After a bump, the scan points within this much more than the robot's radius become obstacles
 # for planning (``_remember_bump``) [m]: the wall it hit, where the robot believes it is.
 BUMP_REACH = 0.25
+# The final sweep gives a frontier left on the merged maps a node only where the robot can stand
+# this near it through free space (``frontiers.standing_place``) [m].
+SWEEP_REACH = 1.5
 # Localization needs at least this share of the scan's points on cells the map knows.
 MIN_KNOWN_SHARE = 0.3
 # A direction whose normal information is below this share of the largest is not pinned down
@@ -802,7 +805,8 @@ class Explorer:
         Loop closing accepts a matching ratio above ``min_matching_ratio`` within
         ``max_translation_correction`` / ``max_rotation_correction`` of ``guess``; localization
         (``tracking``) accepts a lower ratio, ``min_tracking_ratio``, but only close to ``guess``,
-        which odometry over a few metres keeps within ``max_tracking_*``.
+        which odometry over a few metres keeps within ``max_tracking_*``. The result carries the
+        ratio it was accepted on.
         """
         lc = self.config.loop_closing
         if tracking:
@@ -838,7 +842,7 @@ class Explorer:
             guess, np.asarray(result.transform, dtype=float), cloud, reference,
             lc.correspondence_distance,
         )
-        return dataclasses.replace(result, transform=pinned)
+        return dataclasses.replace(result, transform=pinned, matching_ratio=ratio)
 
     def _detect_accidental(self, node: int, prev: int | None) -> LoopClosure | None:
         """Accidental loop closing: histogram candidates (eqs. 1, 2), ICP and ratio (eq. 3)."""
@@ -1180,21 +1184,24 @@ class Explorer:
             return []
         reach_cells = int(math.ceil(radius / grid.resolution)) + 1
         reachable = fr.reachable_region(traversable, robot_cell, reach_cells)
-        component = fr.robot_component(strict, robot_cell)
+        # where the robot may stand: clear of unknown cells too if it can, else clear of walls
+        components = [fr.robot_component(strict, robot_cell),
+                      fr.robot_component(traversable, robot_cell)]
         mask = fr.frontier_cells(states, reachable)
         blocked = [poses[n][:2] for n, node in self.tree.nodes.items()
                    if node.explored_reason == 'unreachable']
         visited = [n for n, node in self.tree.nodes.items() if node.visited]
-        reach = np.argwhere(component)
         new: list[int] = []
         for cells in connected_groups(mask):
-            if fr.extent_cells(cells) < cfg.frontier.min_group_cells or not len(reach):
+            if fr.extent_cells(cells) < cfg.frontier.min_group_cells:
                 continue
             middle = cells[np.argmin(np.hypot(*(cells - cells.mean(axis=0)).T))]
-            rep_cell = reach[np.argmin(np.hypot(*(reach - middle).T))]
-            rep = grid.cell_to_world(rep_cell[None, :])[0]
-            if np.hypot(*(rep - grid.cell_to_world(middle[None, :])[0])) > 1.5:
+            rep_cell = fr.standing_place(
+                states, middle, components, SWEEP_REACH / grid.resolution
+            )
+            if rep_cell is None:
                 continue  # no standing place near this frontier
+            rep = grid.cell_to_world(rep_cell[None, :])[0]
             near_blocked = np.hypot(*(np.array(blocked).reshape(-1, 2) - rep).T)
             if near_blocked.size and near_blocked.min() < DUPLICATE_NODE_DISTANCE:
                 continue

@@ -52,8 +52,12 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from frontier_tree_explorer.core.errors import PlanningError
-from frontier_tree_explorer.core.grid import FREE, UNKNOWN, LocalGrid
-from frontier_tree_explorer.core.planning import inflate_with_clearance, snap_to_traversable
+from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN, LocalGrid
+from frontier_tree_explorer.core.planning import (
+    GridGraph,
+    inflate_with_clearance,
+    snap_to_traversable,
+)
 
 _EIGHT = np.ones((3, 3), dtype=bool)
 _FOUR = ndimage.generate_binary_structure(2, 1)
@@ -277,6 +281,42 @@ def _representative(
     seeds[group[:, 0] - win[0].start, group[:, 1] - win[1].start] = True
     near = ndimage.distance_transform_edt(~seeds) <= radius_cells
     return _pick(grid, win, component[win] & near, states[win], seeds, ideal, clearance, standoff)
+
+
+def standing_place(
+    states: ArrayLike,
+    middle: ArrayLike,
+    components: list[NDArray[np.bool_]],
+    reach_cells: float,
+) -> NDArray[np.int64] | None:
+    """Return the cell of the first of ``components`` nearest a frontier cell through free space.
+
+    ``middle`` is a frontier cell ``[row, col]``; ``components`` are masks of cells where the
+    robot may stand, in order of preference (for example the strict then the plain traversable
+    part connected to the robot). The distance runs over ``FREE`` cells that do not touch an
+    ``OCCUPIED`` one (8-neighbours), up to ``reach_cells``: Euclidean nearness would pick a cell
+    on the near side of a thin wall (or through a gap of a cell or two in it, left by beams at a
+    grazing angle) for a frontier in the room behind it, and a robot standing there would see
+    the same frontier again. None when no cell of any component is within reach.
+    """
+    s = np.asarray(states)
+    r, c = (int(v) for v in np.asarray(middle).reshape(2))
+    k = int(math.ceil(reach_cells)) + 1
+    win = (slice(max(r - k, 0), min(r + k + 1, s.shape[0])),
+           slice(max(c - k, 0), min(c + k + 1, s.shape[1])))
+    near_wall = ndimage.binary_dilation(s[win] == OCCUPIED, _EIGHT)
+    free = (s[win] == FREE) & ~near_wall
+    seed = (r - win[0].start, c - win[1].start)
+    free[seed] = True
+    dist = GridGraph(free).distances([seed], limit=reach_cells)[0]
+    reached = np.isfinite(dist)
+    for component in components:
+        ok = component[win] & reached
+        if ok.any():
+            rr, cc = np.nonzero(ok)
+            best = int(np.argmin(dist[rr, cc]))
+            return np.array([rr[best] + win[0].start, cc[best] + win[1].start], dtype=np.int64)
+    return None
 
 
 def segment_frontiers_with_stats(

@@ -19,6 +19,7 @@ from frontier_tree_explorer.core.frontiers import (
     robot_component,
     segment_frontiers,
     segment_frontiers_with_stats,
+    standing_place,
 )
 from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN, LocalGrid
 from frontier_tree_explorer.core.planning import inflate_with_clearance
@@ -368,3 +369,24 @@ def test_extent_counts_a_diagonal_frontier_by_its_length_not_its_cells() -> None
     thick = np.array([[r, c] for r in range(2) for c in range(8)])  # 16 cells, 0.4 m long
     assert extent_cells(thick) < 9
     assert extent_cells(np.zeros((0, 2))) == 0.0
+
+
+def test_standing_place_is_reached_through_the_door_not_through_the_wall() -> None:
+    """A frontier in the room behind a thin wall gets a standing place by the door."""
+    states = np.full((60, 60), FREE, dtype=np.int8)
+    states[30, :] = OCCUPIED  # a thin wall; the room is above it
+    states[30, 40:50] = FREE  # its door
+    states[30, 20] = FREE  # a one-cell gap left by a grazing beam
+    states[45:, :] = UNKNOWN  # the room's far part is unknown
+    middle = np.array([44, 20])  # a frontier cell in the room, above the gap
+    below = np.zeros_like(states, dtype=bool)
+    below[:28, :] = True  # where the robot may stand: the hall below the wall
+    place = standing_place(states, middle, [below], reach_cells=40)
+    assert place is not None and place[0] < 30
+    assert np.hypot(*(place - [28, 40])) < 4  # by the door's near post, not below the gap
+    # preferences: a place in the room itself comes first when it is allowed
+    inside = np.zeros_like(below)
+    inside[35:40, 15:25] = True
+    place = standing_place(states, middle, [inside, below], reach_cells=40)
+    assert place is not None and 35 <= place[0] < 40
+    assert standing_place(states, middle, [below], reach_cells=5) is None
