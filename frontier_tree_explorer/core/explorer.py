@@ -573,10 +573,12 @@ class Explorer:
         """BFS: close the parent's loop from its last sibling, without going back (if it can).
 
         BFS would next return to the parent to match its cloud (induced loop closing, §4). The
-        robot just drove from the parent's other children, so odometry knows where it is on the
-        parent's map: a localization there (``_match_on_map``, the tracking tolerances) is the
-        same loop observation, and the return trip is saved when it is accepted. Beyond the
-        paper (``explore.induce_from_last_sibling``); the return still happens when it is not.
+        robot just drove from the parent's other children, so odometry knows where it is in the
+        parent's frame: the node's cloud matched to the parent's cloud with localization's
+        tolerances, the ratio counted on the cells the parent's own grid knows (``_explained``:
+        from 5-8 m away most of the scan is what the parent never saw), is the same loop
+        observation, and the return trip is saved when it is accepted. Beyond the paper
+        (``explore.induce_from_last_sibling``); the return still happens when it is not.
         """
         explore = self.config.explore
         if explore.strategy != 'bfs' or not explore.induce_from_last_sibling:
@@ -806,7 +808,8 @@ class Explorer:
         ``max_translation_correction`` / ``max_rotation_correction`` of ``guess``; localization
         (``tracking``) accepts a lower ratio, ``min_tracking_ratio``, but only close to ``guess``,
         which odometry over a few metres keeps within ``max_tracking_*``. The result carries the
-        ratio it was accepted on.
+        ratio it was accepted on. ``faces`` sets whether ICP keeps only the faces both scans see
+        (default: when the reference is a node's cloud, ``known is None``).
         """
         lc = self.config.loop_closing
         if tracking:
