@@ -1125,6 +1125,14 @@ class Explorer:
                 return self._finish('complete', t0, complete=True, obs=obs,
                                     closure=closure, new_nodes=new_nodes)
             plan = self._plan_to(choice.node, escape)
+            if plan is None and escape is not None:
+                # The way out of a bump can end hemmed in by the points just bumped into
+                # (``_remember_bump``): that is no reason to give up on every target in turn,
+                # which ended DFS on explore_bench/room start 9 at coverage 0.26. Plan from
+                # where the robot stands, and back out no more.
+                LOG.info('no path from the backing-out point: planning from the robot')
+                escape = None
+                plan = self._plan_to(choice.node)
             if plan is not None:
                 break
             if choice.revisit:

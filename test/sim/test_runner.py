@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -71,3 +73,19 @@ def test_bfs_closes_the_parents_loop_from_the_last_sibling(from_last_sibling: bo
     else:
         assert reasons.count('induced_loop') == 1
 
+
+
+def test_a_bump_that_hems_in_the_way_out_does_not_end_the_exploration() -> None:
+    """explore_bench/room start 9, DFS: after the second bump the backing-out point lay among
+    the bumped points, and every target in turn was marked unreachable (coverage 0.26)."""
+    path = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'maps'
+    path = path / 'explore_bench' / 'room.yaml'
+    if not path.exists():
+        pytest.skip('shared map explore_bench/room not available')
+    gt = load_map(path)
+    config = ExplorerConfig().replace(explore__strategy='dfs')
+    result = run_exploration(gt, config, start_poses(gt, 10, config.robot.radius)[9],
+                             coverage_every=0)
+    assert result.summary['completed']
+    assert result.summary['coverage'] > 0.9
+    assert result.summary['unreachable_targets'] <= 3
