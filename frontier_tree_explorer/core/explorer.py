@@ -93,6 +93,9 @@ BUMP_REACH = 0.25
 # The final sweep gives a frontier left on the merged maps a node only where the robot can stand
 # this near it through free space (``frontiers.standing_place``) [m].
 SWEEP_REACH = 1.5
+# This many targets in a row without a path in one decision means the robot's own spot is
+# hemmed in, not that the targets are unreachable (``_decide``).
+STUCK_FAILURES = 3
 # Localization needs at least this share of the scan's points on cells the map knows.
 MIN_KNOWN_SHARE = 0.3
 # A direction whose normal information is below this share of the largest is not pinned down
@@ -1104,6 +1107,7 @@ class Explorer:
         self, obs: Observation, t0: float, closure: LoopClosure | None, new_nodes: list[int],
         escape: NDArray[np.float64] | None = None,
     ) -> Decision:
+        failures = 0  # targets without a path in this decision
         while True:
             distances = self.tree.travel_distances(self._current)
             choice = self._strategy(self.tree, self._current, distances)
@@ -1135,6 +1139,16 @@ class Explorer:
                 plan = self._plan_to(choice.node)
             if plan is not None:
                 break
+            failures += 1
+            if failures == STUCK_FAILURES and self._bumps:
+                # Targets one after another without a path: the robot's own spot is hemmed in,
+                # most likely by the points it bumped into (which a pose error may have put
+                # across its way out). Forget them and try this target again, rather than
+                # mark every target unreachable (lab_a start 6, DFS: 68 targets, coverage 0.72).
+                LOG.warning('%d targets in a row without a path: forgetting %d bumps',
+                            failures, len(self._bumps))
+                self._bumps = []
+                continue
             if choice.revisit:
                 # The parent cannot be reached: close its loop on the odometry estimate.
                 self.tree.mark_induced_attempt(choice.node)

@@ -89,3 +89,19 @@ def test_a_bump_that_hems_in_the_way_out_does_not_end_the_exploration() -> None:
     assert result.summary['completed']
     assert result.summary['coverage'] > 0.9
     assert result.summary['unreachable_targets'] <= 3
+
+
+def test_targets_without_a_path_one_after_another_make_the_robot_forget_its_bumps() -> None:
+    """lab_a start 6, DFS: a robot hemmed in by the points it bumped into marked 68 targets
+    unreachable one after another and stopped at coverage 0.72."""
+    path = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'maps'
+    path = path / 'ipa_room_segmentation' / 'lab_a_scan.yaml'
+    if not path.exists():
+        pytest.skip('shared map ipa_room_segmentation/lab_a_scan not available')
+    gt = load_map(path)
+    config = ExplorerConfig().replace(explore__strategy='dfs')
+    result = run_exploration(gt, config, start_poses(gt, 10, config.robot.radius)[6],
+                             coverage_every=0)
+    assert result.summary['completed']
+    assert result.summary['coverage'] > 0.9
+    assert result.summary['unreachable_targets'] <= 10
