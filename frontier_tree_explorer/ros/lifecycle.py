@@ -11,8 +11,15 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 
-def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
+class _Interrupt:
+    """Raises KeyboardInterrupt on SIGINT / SIGTERM and remembers that it did."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum, frame) -> None:
+        self.signum = signum
+        raise KeyboardInterrupt
 
 
 def spin_node(
@@ -29,7 +36,9 @@ def spin_node(
     parameter, already logged by the node with its name) gives exit code 2.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _raise_interrupt)
+    interrupt = _Interrupt()
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
     node = None
     code = 0
     try:
@@ -39,6 +48,11 @@ def spin_node(
         pass
     except refused:
         code = 2
+    except RuntimeError:
+        # An interrupt that arrives inside a pybind11 call (rclpy's take of a message) comes
+        # out as "RuntimeError: Unable to convert call argument"; it is still the interrupt.
+        if interrupt.signum is None:
+            raise
     finally:
         if node is not None:
             if on_stop is not None:
