@@ -75,33 +75,33 @@ def test_bfs_closes_the_parents_loop_from_the_last_sibling(from_last_sibling: bo
 
 
 
+SHARED_MAPS = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'maps'
+
+
+def _dfs_summary_on_shared_map(rel: str, start_index: int) -> dict:
+    """The summary of DFS from start ``start_index`` on a shared map (skip when absent)."""
+    path = SHARED_MAPS / rel
+    if not path.exists():
+        pytest.skip(f'shared map {rel} not available')
+    gt = load_map(path)
+    config = ExplorerConfig().replace(explore__strategy='dfs')
+    start = start_poses(gt, 10, config.robot.radius)[start_index]
+    return run_exploration(gt, config, start, coverage_every=0).summary
+
+
 def test_a_bump_that_hems_in_the_way_out_does_not_end_the_exploration() -> None:
     """explore_bench/room start 9, DFS: after the second bump the backing-out point lay among
     the bumped points, and every target in turn was marked unreachable (coverage 0.26)."""
-    path = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'maps'
-    path = path / 'explore_bench' / 'room.yaml'
-    if not path.exists():
-        pytest.skip('shared map explore_bench/room not available')
-    gt = load_map(path)
-    config = ExplorerConfig().replace(explore__strategy='dfs')
-    result = run_exploration(gt, config, start_poses(gt, 10, config.robot.radius)[9],
-                             coverage_every=0)
-    assert result.summary['completed']
-    assert result.summary['coverage'] > 0.9
-    assert result.summary['unreachable_targets'] <= 3
+    summary = _dfs_summary_on_shared_map('explore_bench/room.yaml', 9)
+    assert summary['completed']
+    assert summary['coverage'] > 0.9
+    assert summary['unreachable_targets'] <= 3
 
 
 def test_targets_without_a_path_one_after_another_make_the_robot_forget_its_bumps() -> None:
     """lab_a start 6, DFS: a robot hemmed in by the points it bumped into marked 68 targets
     unreachable one after another and stopped at coverage 0.72."""
-    path = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'maps'
-    path = path / 'ipa_room_segmentation' / 'lab_a_scan.yaml'
-    if not path.exists():
-        pytest.skip('shared map ipa_room_segmentation/lab_a_scan not available')
-    gt = load_map(path)
-    config = ExplorerConfig().replace(explore__strategy='dfs')
-    result = run_exploration(gt, config, start_poses(gt, 10, config.robot.radius)[6],
-                             coverage_every=0)
-    assert result.summary['completed']
-    assert result.summary['coverage'] > 0.9
-    assert result.summary['unreachable_targets'] <= 10
+    summary = _dfs_summary_on_shared_map('ipa_room_segmentation/lab_a_scan.yaml', 6)
+    assert summary['completed']
+    assert summary['coverage'] > 0.9
+    assert summary['unreachable_targets'] <= 10
