@@ -8,7 +8,8 @@ Each map's runs land in ``OUT/<map>/`` (``table.md``, ``results.json``, the cove
 ``frontier-tree-bench`` writes them; a map whose ``results.json`` is already there is not run
 again (``--rerun`` runs it anyway), so an interrupted run resumes. At the end (or with
 ``--summary-only``) it prints, per map and strategy: runs completed, coverage mean and lowest,
-runs at coverage >= 0.99, runs ending with one local map, and the mean travel. The targets
+runs at coverage >= 0.99 (and at the true poses, the exploration apart from pose errors), runs
+ending with one local map, and the mean travel. The targets
 (every run completed with coverage >= 0.99, BFS with one local map) are checked, not assumed.
 Several hours on two cores for all maps from 10 starts; the figures are medians or counts.
 """
@@ -51,14 +52,15 @@ def _label(map_arg: str) -> str:
 def summarize(out_dir: Path, labels: list[str]) -> tuple[str, bool]:
     """The summary table over ``out_dir/<label>/results.json``, and whether all targets hold."""
     rows = [
-        '| map | strategy | completed | coverage mean / lowest | >= 0.99 | one map | travel [m] |',
-        '|---|---|---|---|---|---|---|',
+        '| map | strategy | completed | coverage mean / lowest | >= 0.99 | >= 0.99 at true poses '
+        '| one map | travel [m] |',
+        '|---|---|---|---|---|---|---|---|',
     ]
     ok = True
     for label in labels:
         path = out_dir / label / 'results.json'
         if not path.is_file():
-            rows.append(f'| {label} | - | not run | | | | |')
+            rows.append(f'| {label} | - | not run | | | | | |')
             ok = False
             continue
         results = json.loads(path.read_text())
@@ -68,13 +70,19 @@ def summarize(out_dir: Path, labels: list[str]) -> tuple[str, bool]:
             done = sum(1 for s in good if s['completed'])
             cov = [float(s['coverage']) for s in good]
             at_target = sum(1 for c in cov if c >= COVERAGE_TARGET)
+            # results written before the key existed have none: '-'
+            true_cov = [s.get('coverage_true_poses') for s in good]
+            at_true = (
+                f'{sum(1 for c in true_cov if c >= COVERAGE_TARGET)}/{len(runs)}'
+                if true_cov and all(isinstance(c, float) for c in true_cov) else '-'
+            )
             one_map = sum(1 for s in good if s['local_maps_final'] == 1)
             travel = sum(float(s['travel_distance_m']) for s in good) / max(len(good), 1)
             low = min(cov) if cov else float('nan')
             mean = sum(cov) / len(cov) if cov else float('nan')
             rows.append(
                 f'| {label} | {strategy} | {done}/{len(runs)} | {mean:.3f} / {low:.3f} | '
-                f'{at_target}/{len(runs)} | {one_map}/{len(runs)} | {travel:.0f} |'
+                f'{at_target}/{len(runs)} | {at_true} | {one_map}/{len(runs)} | {travel:.0f} |'
             )
             ok &= done == len(runs) and at_target == len(runs)
             if strategy == 'bfs':

@@ -27,6 +27,7 @@ import heapq
 import logging
 import math
 import time
+from collections.abc import Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -284,7 +285,10 @@ class Explorer:
         return self._global_cache[1]
 
     def render_map(
-        self, root_pose: ArrayLike | None = None, like: LocalGrid | None = None
+        self,
+        root_pose: ArrayLike | None = None,
+        like: LocalGrid | None = None,
+        poses: Mapping[int, NDArray[np.float64]] | None = None,
     ) -> LocalGrid:
         """Ray-cast every visited node's cloud into one grid at the nodes' corrected poses.
 
@@ -292,12 +296,14 @@ class Explorer:
         None); ``like`` gives the output lattice (its resolution, origin and shape), else the
         grid spans every node's sensor range at ``grid.resolution``. Drawing on a given lattice
         (a ground truth's, for scoring) avoids resampling a map from one lattice to another,
-        which moves walls by up to half a cell.
+        which moves walls by up to half a cell. ``poses`` (3,) in the root frame replace the
+        estimates (the simulator's true node poses: the map the same scans make without pose
+        errors); the nearest-frontier baseline keeps no nodes and ignores them.
         """
         if self._nearest is not None:
             return self._nearest.render_map(root_pose, like)
         place = np.zeros(3) if root_pose is None else as_pose(root_pose)
-        poses = self._final_poses()
+        poses = self._final_poses() if poses is None else poses
         visited = [n for n in sorted(self._free_ends) if n in poses]
         return render_scans(
             [compose(place, poses[n]) for n in visited],

@@ -4,6 +4,12 @@ At each arrival the runner takes both scans, merges them into one cloud, calls
 ``Explorer.step``, and drives the robot along the returned path (in the odometry frame, so the
 odometry noise accumulates while the ground truth is kept apart). It then scores the run against
 the ground truth: coverage, map IoU, node pose errors and false loop closings.
+
+Two coverages: ``coverage`` scores the map the robot made (its scans at its estimated node
+poses); ``RunResult.true_pose_coverage`` scores the same scans drawn at the nodes' true poses,
+what the exploration observed whatever the pose errors. At 0.05 m cells a wall drawn one cell off
+loses its whole row of free cells from ``coverage``; the gap between the two is map accuracy,
+not exploration.
 """
 
 from __future__ import annotations
@@ -55,6 +61,9 @@ class RunResult:
     start_pose: NDArray[np.float64]  # (3,) true start pose = the map frame in the world
     node_truth: dict[int, NDArray[np.float64]]  # visited node -> its true pose (3,) in the world
     scoring_time_s: float = 0.0  # of wall_time_s, spent scoring (mappable cells, coverage, IoU)
+    # coverage of the nodes' scans drawn at their true poses (module docstring); NaN for the
+    # nearest-frontier baseline, which keeps no nodes
+    true_pose_coverage: float = float('nan')
 
 
 def observe(sim: Simulator, config: ExplorerConfig) -> Observation:
@@ -142,9 +151,12 @@ def run_exploration(
         'decision_time_ms_median': float(np.median(decision_ms)) if decision_ms else 0.0,
         'sim_time_s': float(sim.time),
     }
+    true_coverage = _true_pose_coverage(explorer, config, gt, start, reachable, node_truth)
     scoring += time.perf_counter() - scoring0
     summary['wall_time_s'] = time.perf_counter() - wall0
-    return RunResult(summary, explorer, np.array(true_path), curve, start, node_truth, scoring)
+    return RunResult(
+        summary, explorer, np.array(true_path), curve, start, node_truth, scoring, true_coverage
+    )
 
 
 def _follow_with_tracking(
@@ -198,6 +210,17 @@ def _scored_map(explorer: Explorer, gt: GroundTruthMap, start) -> LocalGrid:
 def _coverage(explorer, config, gt, start, reachable) -> float:
     return float(metrics.coverage(
         _scored_map(explorer, gt, start), np.zeros(3), gt, reachable, config.grid.free_probability
+    ))
+
+
+def _true_pose_coverage(explorer, config, gt, start, reachable, node_truth) -> float:
+    """Coverage of the visited nodes' scans drawn at their true poses (NaN without nodes)."""
+    if config.explore.strategy == 'nearest' or not node_truth:
+        return float('nan')
+    truth = {n: relative(start, pose) for n, pose in node_truth.items()}
+    grid = explorer.render_map(start, like=metrics.ground_truth_grid(gt), poses=truth)
+    return float(metrics.coverage(
+        grid, np.zeros(3), gt, reachable, config.grid.free_probability
     ))
 
 

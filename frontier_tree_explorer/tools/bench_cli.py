@@ -6,8 +6,11 @@ Each (start, strategy) pair is one headless exploration (``sim.runner.run_explor
 own process (``--jobs``). A run that raises is recorded as failed, with its error, and the
 bench goes on. Prints the table (the paper's Table 2 rows: travel distance [cells] and [m],
 movements, nodes, active nodes, accidental loop closings; plus induced and false loop closings,
-coverage, ``local_maps_final``, completed and wall time) per start and strategy and their means,
-and the BFS vs DFS comparison (mean travel ratio, starts where BFS travels less). Writes
+coverage, the coverage at the true poses, ``local_maps_final``, completed and wall time) per start
+and strategy and their means, and the BFS vs DFS comparison (mean travel ratio, starts where BFS
+travels less). The coverage at the true poses (``coverage_true_poses``, a key the summaries in
+``results.json`` have beyond ``summary.json``'s) scores the same scans drawn at the nodes' true
+poses (``RunResult.true_pose_coverage``): what the exploration saw, apart from pose errors. Writes
 ``OUT/table.md``, ``OUT/results.json`` (every summary, its coverage curve, or its error) and
 ``OUT/coverage_vs_distance.png`` (coverage against distance travelled: the mean over the starts
 of each strategy, each run's curve held at its last value once it has stopped). Exit code 0;
@@ -63,6 +66,7 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ('induced_loop_closings', 'induced LC', '{:.1f}'),
     ('false_loop_closings', 'false LC', '{:.1f}'),
     ('coverage', 'coverage', '{:.3f}'),
+    ('coverage_true_poses', 'coverage at true poses', '{:.3f}'),
     ('local_maps_final', 'local maps', '{:.1f}'),
     ('completed', 'completed', '{}'),
     ('wall_time_s', 'wall [s]', '{:.1f}'),
@@ -111,7 +115,9 @@ def run_job(gt: Any, job: Job) -> Outcome:
         result = run_exploration(
             gt, job.config, np.asarray(job.start_pose), coverage_every=job.coverage_every
         )
-        summary = summary_dict(result.summary)
+        summary = summary_dict(result.summary) | {
+            'coverage_true_poses': float(result.true_pose_coverage)
+        }
         curve = [[float(d), float(c)] for d, c in result.coverage_curve]
     except Exception as exc:  # recorded as a failed run; the bench goes on
         return Outcome(

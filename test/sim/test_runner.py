@@ -42,6 +42,11 @@ def test_small_room_is_explored_with_noise(strategy: str) -> None:
     assert s['false_loop_closings'] == 0
     if strategy == 'bfs':
         assert s['local_maps_final'] == 1
+    if strategy == 'nearest':
+        assert np.isnan(result.true_pose_coverage)  # it keeps no nodes to place
+    else:
+        # the same scans at the true node poses: the room was seen whole
+        assert result.true_pose_coverage >= 0.99
     assert s['travel_distance_cells'] == pytest.approx(s['travel_distance_m'] / 0.05)
     assert len(s['local_maps_per_step']) == s['decisions']
 
