@@ -341,7 +341,8 @@ def markdown_table(outcomes: Sequence[Outcome], strategies: Sequence[str]) -> st
         for o in (o for o in outcomes if o.strategy == strategy):
             row = [str(o.start_index), strategy]
             if o.ok and o.summary is not None:
-                row += [_cell(k, fmt, o.summary[k]) for k, _, fmt in COLUMNS]
+                # a summary from before a column existed shows '-' there
+                row += [_cell(k, fmt, o.summary.get(k, math.nan)) for k, _, fmt in COLUMNS]
             else:
                 row += [f'FAILED: {o.error}'.replace('|', '/')[:120]] + [''] * (len(COLUMNS) - 1)
             lines.append('| ' + ' | '.join(row) + ' |')
