@@ -1257,11 +1257,11 @@ class Explorer:
 
         With ``escape`` (2,) (current node's frame) the path first goes straight there.
         """
-        _, route = self.tree.shortest_travel(self._current, target)
-        if not route:
-            return None
         poses = self._poses()
         here = compose(poses[self._current], self._robot_in_node)[:2]  # root frame
+        _, route = self.tree.shortest_travel(self._start_node(here, poses), target)
+        if not route:
+            return None
         pieces = [here[None, :]]
         length = 0.0
         if escape is not None:
@@ -1291,6 +1291,33 @@ class Explorer:
             i = j
         root_pts = np.vstack(pieces)
         return _Plan(transform_points(inverse(poses[self._current]), root_pts), length)
+
+    def _start_node(self, here: NDArray[np.float64], poses: dict[int, NDArray[np.float64]]) -> int:
+        """The node a plan starts from: the current one if its map knows where the robot is.
+
+        A path blocked far from where it began leaves the robot off its current node's map
+        (``here`` (2,), root frame): every leg from there would start outside its grid, and
+        each target in turn would be marked unreachable (DFS on the hall, start 9, seed 1: 12
+        targets, coverage 0.90). Then the plan starts from the nearest visited node whose map's
+        grid holds the robot, the current node when there is none.
+        """
+        if self._map_holds(self.tree.nodes[self._current].map_id, here):
+            return self._current
+        best, best_d = self._current, math.inf
+        for nid, node in self.tree.nodes.items():
+            if node.visited and nid in poses and self._map_holds(node.map_id, here):
+                d = float(np.hypot(*(poses[nid][:2] - here)))
+                if d < best_d:
+                    best, best_d = nid, d
+        return best
+
+    def _map_holds(self, map_id: int | None, xy: NDArray[np.float64]) -> bool:
+        """Whether map ``map_id``'s grid spans the root-frame point ``xy`` (2,)."""
+        if map_id is None:
+            return False
+        grid = self.tree.maps[map_id].grid
+        cell = grid.world_to_cell(transform_points(inverse(self._map_in_root(map_id)), xy))
+        return bool(grid.inside(cell)[0])
 
     def _maps_for_hop(self, a: int, b: int) -> list[int]:
         """The maps to try for the hop ``a -> b``: a's, the parents' (siblings), b's."""

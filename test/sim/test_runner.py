@@ -110,3 +110,16 @@ def test_targets_without_a_path_one_after_another_make_the_robot_forget_its_bump
     assert summary['completed']
     assert summary['coverage'] > 0.9
     assert summary['unreachable_targets'] <= 10
+
+
+def test_a_robot_blocked_off_its_node_map_plans_from_the_map_it_stands_on() -> None:
+    """Hall start 9, DFS, seed 1: blocked 22 m along a 26 m path, the robot stood outside its
+    current node's map; every leg started off the grid, and 12 targets in turn were marked
+    unreachable (coverage 0.90, two rooms unexplored)."""
+    gt = load_map('hall')
+    config = ExplorerConfig().replace(explore__strategy='dfs', sim__seed=1)
+    start = start_poses(gt, 10, config.robot.radius)[9]
+    summary = run_exploration(gt, config, start, coverage_every=0).summary
+    assert summary['completed']
+    assert summary['coverage'] > 0.95
+    assert summary['unreachable_targets'] <= 2
