@@ -1293,7 +1293,7 @@ class Explorer:
         return _Plan(transform_points(inverse(poses[self._current]), root_pts), length)
 
     def _start_node(self, here: NDArray[np.float64], poses: dict[int, NDArray[np.float64]]) -> int:
-        """The node a plan starts from: the current one if its map knows where the robot is.
+        """The node a plan starts from: the current one if its map's grid spans the robot.
 
         A path blocked far from where it began leaves the robot off its current node's map
         (``here`` (2,), root frame): every leg from there would start outside its grid, and

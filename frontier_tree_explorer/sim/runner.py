@@ -202,14 +202,18 @@ def split_path(
     return path[: k + 1], path[k:]
 
 
-def _scored_map(explorer: Explorer, gt: GroundTruthMap, start) -> LocalGrid:
-    """The explorer's map drawn on the ground truth's lattice (its frame placed at ``start``)."""
-    return explorer.render_map(start, like=metrics.ground_truth_grid(gt))
+def _scored_map(explorer: Explorer, gt: GroundTruthMap, start, poses=None) -> LocalGrid:
+    """The explorer's map drawn on the ground truth's lattice (its frame placed at ``start``).
+
+    ``poses`` (3,) in the root frame replace the nodes' estimates (``Explorer.render_map``).
+    """
+    return explorer.render_map(start, like=metrics.ground_truth_grid(gt), poses=poses)
 
 
-def _coverage(explorer, config, gt, start, reachable) -> float:
+def _coverage(explorer, config, gt, start, reachable, poses=None) -> float:
     return float(metrics.coverage(
-        _scored_map(explorer, gt, start), np.zeros(3), gt, reachable, config.grid.free_probability
+        _scored_map(explorer, gt, start, poses), np.zeros(3), gt, reachable,
+        config.grid.free_probability,
     ))
 
 
@@ -218,10 +222,7 @@ def _true_pose_coverage(explorer, config, gt, start, reachable, node_truth) -> f
     if config.explore.strategy == 'nearest' or not node_truth:
         return float('nan')
     truth = {n: relative(start, pose) for n, pose in node_truth.items()}
-    grid = explorer.render_map(start, like=metrics.ground_truth_grid(gt), poses=truth)
-    return float(metrics.coverage(
-        grid, np.zeros(3), gt, reachable, config.grid.free_probability
-    ))
+    return _coverage(explorer, config, gt, start, reachable, poses=truth)
 
 
 def _map_iou(explorer, config, gt, start) -> float:
