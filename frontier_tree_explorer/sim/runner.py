@@ -3,7 +3,9 @@
 At each arrival the runner takes both scans, merges them into one cloud, calls
 ``Explorer.step``, and drives the robot along the returned path (in the odometry frame, so the
 odometry noise accumulates while the ground truth is kept apart). It then scores the run against
-the ground truth: coverage, map IoU, node pose errors and false loop closings.
+the ground truth: coverage, map IoU, node pose errors and false loop closings. The travel distance
+is what the simulated robot really drove (its true path length, back-offs after bumps included),
+also on moves it was blocked on part way, not the planned paths' lengths.
 
 Two coverages: ``coverage`` scores the map the robot made (its scans at its estimated node
 poses); ``RunResult.true_pose_coverage`` scores the same scans drawn at the nodes' true poses,
@@ -120,8 +122,9 @@ def run_exploration(
             on_step(explorer.steps, decision)
         if decision.complete or decision.target_node is None:
             break
+        driven0 = sim.distance_travelled
         reached = _follow_with_tracking(sim, explorer, config, decision.path, true_path)
-        travel_m += decision.path_length_m
+        travel_m += sim.distance_travelled - driven0  # driven, also when blocked part way
         movements += 1
         if not reached:
             explorer.report_unreachable()
