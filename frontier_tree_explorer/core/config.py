@@ -100,8 +100,10 @@ class RefineConfig:
     """The final map's pose-graph refinement (``core/pose_graph.py``; beyond the paper)."""
 
     enabled: bool = True  # off: the final map is drawn at the IEKF-corrected poses
-    max_pair_distance: float = 6.0  # match every two visited nodes closer than this [m]
-    min_ratio: float = 0.5  # accept a pair's match with Cor (eq. 3) above this
+    max_pair_distance: float = 10.0  # match every two visited nodes closer than this [m]
+    min_ratio: float = 0.5  # accept a pair's match with Cor (eq. 3) above this, or ...
+    min_consistent_points: int = 100  # ... with this many points matched each way, and ...
+    min_consistency: float = 0.9  # ... this share of matched / (matched + seen through)
     max_correction_m: float = 0.3  # ... within this of the current relative pose [m]
     max_correction_rad: float = 0.1  # ... and this in heading [rad]
 
@@ -352,8 +354,12 @@ def validate(cfg: ExplorerConfig) -> None:
         k.entropy_window >= 1 and k.entropy_window % 2 == 1,
         'known.entropy_window', k.entropy_window, 'an odd number of cells >= 1',
     )
-    _require(0 < cfg.refine.min_ratio <= 1, 'refine.min_ratio', cfg.refine.min_ratio,
+    rf = cfg.refine
+    _require(0 < rf.min_ratio <= 1, 'refine.min_ratio', rf.min_ratio, 'in (0, 1]')
+    _require(0 < rf.min_consistency <= 1, 'refine.min_consistency', rf.min_consistency,
              'in (0, 1]')
+    _require(rf.min_consistent_points >= 1, 'refine.min_consistent_points',
+             rf.min_consistent_points, '>= 1')
     for name in ('translation_per_m', 'rotation_per_m', 'rotation_per_rad'):
         value = getattr(cfg.odometry_noise, name)
         _require(value >= 0, f'odometry_noise.{name}', value, '>= 0')

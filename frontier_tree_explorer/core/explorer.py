@@ -339,7 +339,7 @@ class Explorer:
             if node.visited and node.cloud is not None and n in poses
         }
         constraints = pose_graph.match_constraints(
-            {n: poses[n] for n in clouds}, clouds, cfg.refine,
+            {n: poses[n] for n in clouds}, clouds, cfg.refine, free_endpoints=self._free_ends,
             correspondence_distance=cfg.loop_closing.correspondence_distance,
             voxel_pyramid=cfg.loop_closing.voxel_pyramid,
         )

@@ -9,6 +9,13 @@ is matched by ICP from its current relative pose (``scan_matching.refine_pose``)
 poses that agree best with all accepted matches and, weakly, with the tree's actual edges are
 found by ``scipy.optimize.least_squares`` with a robust loss, the root held fixed.
 
+A match is accepted on eq. 3's ratio, or on its free-space consistency
+(``scan_matching.consistency_counts``): enough points matched, and few walls of either scan
+in the other's free space. Eq. 3 alone rejects most matches across a door or between the two
+ends of a room, where the scans share a small part of what they saw; on the hall (start 3)
+it left the match graph in ten groups joined only by odometry, their headings 1-3 degrees
+apart, and the final map turned by 1.5 degrees.
+
 A match pins the translation only across the walls it sees: its translational information is
 the ``normal_information`` of the part of the second cloud that the first also saw (a
 corridor's length stays free), so a corridor match cannot pull nodes along the corridor.
@@ -28,7 +35,7 @@ from scipy.spatial import cKDTree
 from frontier_tree_explorer.core import scan_matching as sm
 from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.errors import ScanMatchError
-from frontier_tree_explorer.core.geometry import relative, relative_many, wrap_angle
+from frontier_tree_explorer.core.geometry import inverse, relative, relative_many, wrap_angle
 
 # Standard deviations of a pairwise match along a pinned direction [m] and of its heading [rad].
 MATCH_SIGMA_M = 0.02
@@ -57,18 +64,22 @@ def match_constraints(
     clouds: Mapping[int, NDArray[np.float64]],
     config: RefineConfig,
     *,
+    free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
     correspondence_distance: float = 0.1,
     voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
 ) -> list[Constraint]:
     """Match every pair of nodes closer than ``max_pair_distance``; the accepted constraints.
 
-    ``poses`` (3,) and ``clouds`` (N, 2) (in the node's frame) of the visited nodes. A match is
-    accepted with a matching ratio (eq. 3) of at least ``min_ratio`` within
-    ``max_correction_m`` / ``max_correction_rad`` of the current relative pose.
+    ``poses`` (3,), ``clouds`` (N, 2) and ``free_endpoints`` (M, 2) (the readings without a
+    return; all in the node's frame) of the visited nodes. A match within ``max_correction_m``
+    / ``max_correction_rad`` of the current relative pose is accepted with a matching ratio
+    (eq. 3) of at least ``min_ratio``, or when it is consistent both ways (``_consistent``).
     """
     ids = sorted(n for n in poses if n in clouds and len(clouds[n]) >= 10)
     if len(ids) < 2:
         return []
+    ends = free_endpoints or {}
+    profiles = {n: sm.RangeProfile.of(clouds[n], ends.get(n)) for n in ids}
     xy = np.array([poses[n][:2] for n in ids])
     pairs = cKDTree(xy).query_pairs(config.max_pair_distance, output_type='ndarray')
     out = []
@@ -85,15 +96,43 @@ def match_constraints(
             continue
         off = relative(guess, result.transform)
         if (
-            result.matching_ratio < config.min_ratio
-            or np.hypot(off[0], off[1]) > config.max_correction_m
+            np.hypot(off[0], off[1]) > config.max_correction_m
             or abs(off[2]) > config.max_correction_rad
+        ):
+            continue
+        if result.matching_ratio < config.min_ratio and not _consistent(
+            (clouds[i], profiles[i]), (clouds[j], profiles[j]), result.transform, config,
+            correspondence_distance,
         ):
             continue
         seen = sm.overlap(clouds[i], clouds[j], result.transform, correspondence_distance)
         out.append(Constraint(i, j, np.asarray(result.transform, dtype=float),
                               _match_whitening(clouds[j], seen)))
     return out
+
+
+def _consistent(
+    first: tuple[NDArray[np.float64], sm.RangeProfile],
+    second: tuple[NDArray[np.float64], sm.RangeProfile],
+    transform: NDArray[np.float64],
+    config: RefineConfig,
+    distance: float,
+) -> bool:
+    """Whether the match ``transform`` (3,) of ``second`` in ``first`` is consistent both ways.
+
+    Each side is a node's cloud (N, 2) and its range profile. In each direction at least
+    ``min_consistent_points`` points match, and of the matched and seen-through points
+    (``scan_matching.consistency_counts``) at least ``min_consistency`` are matched.
+    """
+    for (ref, profile), (cur, _), pose in (
+        (first, second, transform), (second, first, inverse(transform)),
+    ):
+        matched, through = sm.consistency_counts(ref, profile, cur, pose, distance=distance)
+        if matched < config.min_consistent_points:
+            return False
+        if matched < config.min_consistency * (matched + through):
+            return False
+    return True
 
 
 def edge_constraints(

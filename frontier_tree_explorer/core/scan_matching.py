@@ -605,3 +605,78 @@ def overlap(
         moved, distance_upper_bound=distance
     )
     return np.isfinite(dist)
+
+
+# --------------------------------------------------------------------------------------------
+# Free-space consistency of a match (beyond the paper; the final map's refinement)
+
+# Bearing bins of a scan's range profile [rad]: a few of a Hokuyo's beams each.
+PROFILE_BIN = np.deg2rad(0.5)
+
+
+@dataclasses.dataclass(frozen=True)
+class RangeProfile:
+    """How far a scan saw in each bearing bin: its nearest point there [m] (NaN: no reading).
+
+    A bin without a point but with a reading that had no return (a free endpoint at the
+    scanner's range) holds that range: the scanner saw free space out to it.
+    """
+
+    ranges: FloatArray  # (B,) [m], B = 2 pi / PROFILE_BIN
+
+    @classmethod
+    def of(cls, points: ArrayLike, free_endpoints: ArrayLike | None = None) -> RangeProfile:
+        """The profile of ``points`` (N, 2) and ``free_endpoints`` (M, 2), both seen from the
+        origin of their frame."""
+        ranges = np.full(_profile_bins(), np.nan)
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        r = np.hypot(pts[:, 0], pts[:, 1])
+        bins = _bearing_bins(pts)
+        order = np.argsort(-r)  # written far to near: the nearest point of a bin stays
+        ranges[bins[order]] = r[order]
+        if free_endpoints is not None and len(free_endpoints):
+            ends = np.asarray(free_endpoints, dtype=float).reshape(-1, 2)
+            end_bins = _bearing_bins(ends)
+            empty = np.isnan(ranges[end_bins])
+            ranges[end_bins[empty]] = np.hypot(ends[empty, 0], ends[empty, 1])
+        return cls(ranges)
+
+
+def _profile_bins() -> int:
+    return int(round(2.0 * np.pi / PROFILE_BIN))
+
+
+def _bearing_bins(points: FloatArray) -> NDArray[np.int64]:
+    angle = np.arctan2(points[:, 1], points[:, 0]) + np.pi
+    return (angle / PROFILE_BIN).astype(np.int64) % _profile_bins()
+
+
+def consistency_counts(
+    reference: ArrayLike,
+    profile: RangeProfile,
+    current: ArrayLike,
+    transform: ArrayLike,
+    *,
+    distance: float,
+    tolerance: float = 0.1,
+) -> tuple[int, int]:
+    """``(matched, seen_through)``: how a match's ``current`` points sit in the reference scan.
+
+    ``current`` (N, 2) is moved by ``transform`` (3,) into the frame of ``reference`` (K, 2),
+    whose ``profile`` says how far its scanner saw. ``matched`` counts the moved points with a
+    reference point within ``distance`` [m]; ``seen_through`` those the reference scanner saw
+    past by more than ``tolerance`` [m] in their bearing, that is walls of the current scan
+    standing in the reference scan's free space. The points the reference scanner could not see
+    (behind its walls, beyond its range) count as neither: a scan through a door shares few
+    points with the room behind it, and none of them contradicts it. Eq. 3 divides by all the
+    points, which rejects such a correct match.
+    """
+    moved = transform_points(transform, np.asarray(current, dtype=float).reshape(-1, 2))
+    dist, _ = cKDTree(np.asarray(reference, dtype=float).reshape(-1, 2)).query(
+        moved, distance_upper_bound=distance
+    )
+    matched = np.isfinite(dist)
+    seen_range = profile.ranges[_bearing_bins(moved)]
+    with np.errstate(invalid='ignore'):  # NaN: the reference saw nothing in that bin
+        through = ~matched & (seen_range > np.hypot(moved[:, 0], moved[:, 1]) + tolerance)
+    return int(np.count_nonzero(matched)), int(np.count_nonzero(through))

@@ -59,12 +59,11 @@ def test_refinement_recovers_perturbed_poses_in_a_room():
     assert len(constraints) >= 8
     refined = optimize(start, constraints, fixed=0)
     matched = {c.i for c in constraints} | {c.j for c in constraints}
-    assert matched == {0, 1, 2, 3, 5}  # node 4 sees too little of the others' walls
-    on_graph = {n: truth[n] for n in matched}
-    assert _errors(start, on_graph) > 0.2
-    assert _errors(refined, on_graph) < 0.01
+    # node 4, in the room's far arm, shares little with the others: matched on its consistency
+    assert matched == set(TRUE_POSES)
+    assert _errors(start, truth) > 0.2
+    assert _errors(refined, truth) < 0.01
     np.testing.assert_allclose(refined[0], truth[0])
-    np.testing.assert_allclose(refined[4], start[4])  # unconstrained: left alone
 
 
 def test_far_pairs_and_bad_matches_give_no_constraint():
@@ -79,6 +78,21 @@ def test_far_pairs_and_bad_matches_give_no_constraint():
     assert {(c.i, c.j) for c in match_constraints(
         truth, shifted, RefineConfig(max_pair_distance=2.6)
     )} == {(2, 3)}
+
+
+def test_a_match_of_scans_that_share_little_is_accepted_on_its_consistency():
+    # two ends of the L-shaped room with a 5 m scanner: eq. 3's ratio is about 0.2
+    truth = {0: np.array([1.5, 1.0, 0.0]), 1: np.array([1.5, 6.5, -0.4])}
+    with np.errstate(invalid='ignore'):
+        clouds = {n: raycast(room_segments(), p, max_range=5.0) for n, p in truth.items()}
+    start = _in_root(truth)
+    start[1] = compose(start[1], [0.05, -0.04, 0.01])
+    accepted = match_constraints(start, clouds, RefineConfig())
+    assert [(c.i, c.j) for c in accepted] == [(0, 1)]
+    assert np.hypot(*(accepted[0].z[:2] - _in_root(truth)[1][:2])) < 0.15
+    assert abs(accepted[0].z[2] - _in_root(truth)[1][2]) < 0.01
+    strict = RefineConfig(min_consistent_points=10**6)  # eq. 3 alone rejects it
+    assert match_constraints(start, clouds, strict) == []
 
 
 def test_corridor_match_does_not_move_a_node_along_the_corridor():

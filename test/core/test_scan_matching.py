@@ -14,7 +14,9 @@ from frontier_tree_explorer.core.errors import ScanMatchError
 from frontier_tree_explorer.core.geometry import relative, transform_points, wrap_angle
 from frontier_tree_explorer.core.scan_matching import (
     MAX_BHATTACHARYYA,
+    RangeProfile,
     bhattacharyya_distance,
+    consistency_counts,
     direction_histogram,
     facing,
     match_scans,
@@ -363,3 +365,31 @@ def test_normal_information_of_a_corridor_and_of_a_room():
     assert abs(vecs[0, 0]) == pytest.approx(1.0, abs=1e-6)
     room_vals = np.linalg.eigvalsh(normal_information(raycast(room_segments(), [3.0, 3.0, 0.0])))
     assert room_vals[0] > 0.2 * room_vals[1]
+
+
+# ------------------------------------------------------------------------------------------
+# Free-space consistency
+
+
+def test_range_profile_keeps_the_nearest_point_and_free_endpoints_of_empty_bins():
+    points = np.array([[2.0, 0.001], [3.0, 0.001], [0.0, 1.5]])
+    ends = np.array([[0.0, -8.0], [4.0, 0.001]])  # no return straight back; ahead a point is
+    profile = RangeProfile.of(points, ends)
+    assert np.nanmin(profile.ranges) == pytest.approx(1.5)
+    assert np.count_nonzero(np.isfinite(profile.ranges)) == 3
+    assert sorted(np.round(profile.ranges[np.isfinite(profile.ranges)], 3)) == [1.5, 2.0, 8.0]
+
+
+def test_consistency_counts_tell_walls_in_free_space_from_walls_the_scanner_could_not_see():
+    segs = room_segments()
+    a, b = np.array([1.5, 1.0, 0.0]), np.array([1.5, 6.5, -0.4])
+    with np.errstate(invalid='ignore'):
+        ca, cb = raycast(segs, a, max_range=5.0), raycast(segs, b, max_range=5.0)
+    profile = RangeProfile.of(ca)
+    truth = relative(a, b)
+    matched, through = consistency_counts(ca, profile, cb, truth, distance=0.1)
+    assert matched > 100 and through == 0  # what a could not see does not count against it
+    assert matched < 0.3 * len(cb)  # ... though eq. 3 would call the scans unrelated
+    for error in ([0.4, 0.0, 0.0], [0.0, 0.0, 0.1]):  # b's walls now stand in a's free space
+        matched, through = consistency_counts(ca, profile, cb, truth + error, distance=0.1)
+        assert through > matched

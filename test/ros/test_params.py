@@ -66,6 +66,8 @@ def test_overrides_are_read_into_the_config_int_accepted_for_float(ctx):
         ('scan.front_mount', [0.1, 0.0]),
         ('node.sensor_timeout', 'half a second'),
         ('known.entropy_window', 6),
+        ('refine.min_consistency', 1.5),
+        ('refine.min_consistent_points', 0),
     ],
 )
 def test_invalid_value_is_refused_at_start_naming_it(ctx, name, value):
