@@ -75,11 +75,13 @@ def match_constraints(
     / ``max_correction_rad`` of the current relative pose is accepted with a matching ratio
     (eq. 3) of at least ``min_ratio``, or when it is consistent both ways (``_consistent``).
     """
+    clouds = {n: _finite_points(c) for n, c in clouds.items()}
     ids = sorted(n for n in poses if n in clouds and len(clouds[n]) >= 10)
     if len(ids) < 2:
         return []
     ends = free_endpoints or {}
     profiles = {n: sm.RangeProfile.of(clouds[n], ends.get(n)) for n in ids}
+    normals = {n: sm.surface_normals(clouds[n]) for n in ids}  # once per cloud, not per pair
     xy = np.array([poses[n][:2] for n in ids])
     pairs = cKDTree(xy).query_pairs(config.max_pair_distance, output_type='ndarray')
     out = []
@@ -90,7 +92,7 @@ def match_constraints(
             result = sm.refine_pose(
                 clouds[i], clouds[j], guess,
                 correspondence_distance=correspondence_distance, voxel_pyramid=voxel_pyramid,
-                both_clouds=True,
+                both_clouds=True, normals=(normals[i], normals[j]),
             )
         except ScanMatchError:
             continue
@@ -107,8 +109,14 @@ def match_constraints(
             continue
         seen = sm.overlap(clouds[i], clouds[j], result.transform, correspondence_distance)
         out.append(Constraint(i, j, np.asarray(result.transform, dtype=float),
-                              _match_whitening(clouds[j], seen)))
+                              _match_whitening(clouds[j], seen, normals[j])))
     return out
+
+
+def _finite_points(cloud: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The finite rows of a ``(N, 2)`` cloud (the normals computed once must fit ICP's input)."""
+    points = np.asarray(cloud, dtype=float).reshape(-1, 2)
+    return points[np.all(np.isfinite(points), axis=1)]
 
 
 def _consistent(
@@ -157,14 +165,14 @@ def edge_constraints(
 
 
 def _match_whitening(
-    cloud: NDArray[np.float64], seen: NDArray[np.bool_]
+    cloud: NDArray[np.float64], seen: NDArray[np.bool_], normals: sm.Normals
 ) -> NDArray[np.float64]:
     """The (3, 3) whitening of a match: normal information across, heading by its sigma.
 
     The normal information is that of the ``seen`` (N,) part of ``cloud`` (N, 2): the points
-    the other cloud also saw (``scan_matching.overlap``).
+    the other cloud also saw (``scan_matching.overlap``); ``normals`` are the cloud's.
     """
-    info = sm.normal_information(cloud, mask=seen)
+    info = sm.normal_information(cloud, mask=seen, normals=normals)
     vals, vecs = np.linalg.eigh(info)
     top = max(float(vals[-1]), 1e-12)
     scaled = np.maximum(vals / top, INFORMATION_FLOOR)

@@ -39,6 +39,8 @@ MAX_BHATTACHARYYA = float(-np.log(1e-12))
 NORMAL_RADIUS = 0.3
 
 FloatArray = NDArray[np.float64]
+# A cloud's surface normals (N, 2) and which of them are defined (N,): ``surface_normals``.
+Normals = tuple[FloatArray, NDArray[np.bool_]]
 
 
 @dataclasses.dataclass
@@ -481,6 +483,7 @@ def refine_pose(
     correspondence_distance: float = 0.1,
     voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
     both_clouds: bool = False,
+    normals: tuple[Normals, Normals] | None = None,
 ) -> MatchResult:
     """ICP of ``current`` on ``reference`` from ``initial_guess`` only: localization, not search.
 
@@ -488,12 +491,14 @@ def refine_pose(
     over a few metres): one start, the kiss-icp pyramid, no histogram or translation search.
     ``rotation_guess`` is the guess's heading. ``both_clouds``: the reference is one scan taken
     at its frame's origin, and ICP uses only the wall faces both scanners face
-    (``visible_to_both``); the matching ratio still counts all points (eq. 3). Raises
-    ``ScanMatchError`` for fewer than 10 points.
+    (``visible_to_both``, with the two clouds' ``normals`` when given); the matching ratio still
+    counts all points (eq. 3). Raises ``ScanMatchError`` for fewer than 10 points.
     """
     ref, cur = _finite_clouds(reference, current)
     guess = np.asarray(initial_guess, dtype=float).reshape(3)
-    ref_icp, cur_icp = visible_to_both(ref, cur, guess) if both_clouds else (ref, cur)
+    ref_icp, cur_icp = (
+        visible_to_both(ref, cur, guess, normals=normals) if both_clouds else (ref, cur)
+    )
     pyramid = _Pyramid(ref_icp, voxel_pyramid)
     pose = pyramid.align(pyramid.sources(cur_icp), guess, slice(0, None))
     tree = cKDTree(ref)
@@ -542,7 +547,7 @@ def surface_normals(
 
 
 def normal_information(
-    points: ArrayLike, *, mask: NDArray[np.bool_] | None = None
+    points: ArrayLike, *, mask: NDArray[np.bool_] | None = None, normals: Normals | None = None
 ) -> FloatArray:
     """Return the ``(2, 2)`` mean of ``n n^T`` over the surface normals ``n`` of ``(N, 2)`` points.
 
@@ -550,42 +555,62 @@ def normal_information(
     direction: in a corridor every normal points across it, the eigenvalue along the corridor
     is near 0, and a point-to-point match slides along it freely. ``mask`` (N,) averages over
     those points only (the part of a scan a match saw, ``overlap``); their normals still come
-    from all the points.
+    from all the points. ``normals`` are the points' ``surface_normals`` if already computed.
     """
-    normals, defined = surface_normals(points)
+    vectors, defined = _normals_of(points, normals)
     if mask is not None:
         defined = defined & mask
-    normals = normals[defined]
-    if len(normals) == 0:
+    vectors = vectors[defined]
+    if len(vectors) == 0:
         return np.zeros((2, 2))
-    return normals.T @ normals / len(normals)
+    return vectors.T @ vectors / len(vectors)
 
 
-def facing(points: ArrayLike, viewpoint: ArrayLike) -> NDArray[np.bool_]:
+def _normals_of(points: ArrayLike, normals: Normals | None) -> Normals:
+    """``normals`` (checked against the points) or the ``surface_normals`` of ``points``."""
+    if normals is None:
+        return surface_normals(points)
+    count = len(np.asarray(points).reshape(-1, 2))
+    if len(normals[0]) != count:
+        msg = f'{len(normals[0])} normals given for {count} points'
+        raise ValueError(msg)
+    return normals
+
+
+def facing(
+    points: ArrayLike, viewpoint: ArrayLike, *, normals: Normals | None = None
+) -> NDArray[np.bool_]:
     """Mask (N,) of the points whose wall face, seen from the origin, also faces ``viewpoint``.
 
     ``points`` (N, 2) were seen from their frame's origin; ``viewpoint`` (2,) is another
     scanner's position in that frame. A thin wall's two faces lie a wall's thickness apart:
     two scans from its two sides share no point of it, and ICP of one face onto the other
     (0.1-0.3 m off) is the best match it can find. Points without a defined normal are kept.
+    ``normals`` are the points' ``surface_normals`` if already computed.
     """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    normals, defined = surface_normals(pts)
-    ahead = np.einsum('ni,ni->n', normals, np.asarray(viewpoint, dtype=float)[:2] - pts) > 0.0
+    vectors, defined = _normals_of(pts, normals)
+    ahead = np.einsum('ni,ni->n', vectors, np.asarray(viewpoint, dtype=float)[:2] - pts) > 0.0
     return ahead | ~defined
 
 
 def visible_to_both(
-    reference: FloatArray, current: FloatArray, guess: ArrayLike
+    reference: FloatArray,
+    current: FloatArray,
+    guess: ArrayLike,
+    *,
+    normals: tuple[Normals, Normals] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """The points of each cloud on wall faces the other scanner faces too (``facing``).
 
     ``guess`` (3,) is the current frame's pose in the reference frame; falls back to a whole
-    cloud when fewer than ``MIN_POINTS`` of it would be left.
+    cloud when fewer than ``MIN_POINTS`` of it would be left. ``normals``: the reference's and
+    the current cloud's ``surface_normals`` if already computed (a cloud matched many times).
     """
     pose = np.asarray(guess, dtype=float).reshape(3)
-    ref_keep = facing(reference, pose[:2])
-    cur_keep = facing(current, inverse(pose)[:2])
+    ref_normals, cur_normals = (None, None) if normals is None else normals
+    ref_keep = facing(reference, pose[:2], normals=ref_normals)
+    cur_keep = facing(current, inverse(pose)[:2], normals=cur_normals)
     ref = reference[ref_keep] if ref_keep.sum() >= MIN_POINTS else reference
     cur = current[cur_keep] if cur_keep.sum() >= MIN_POINTS else current
     return ref, cur

@@ -26,6 +26,7 @@ from frontier_tree_explorer.core.scan_matching import (
     refine_pose,
     search_histograms,
     similarity,
+    surface_normals,
     visible_to_both,
 )
 
@@ -393,3 +394,14 @@ def test_consistency_counts_tell_walls_in_free_space_from_walls_the_scanner_coul
     for error in ([0.4, 0.0, 0.0], [0.0, 0.0, 0.1]):  # b's walls now stand in a's free space
         matched, through = consistency_counts(ca, profile, cb, truth + error, distance=0.1)
         assert through > matched
+
+
+def test_normals_computed_once_give_the_same_faces_and_must_fit_the_cloud():
+    cloud = raycast(room_segments(), np.array([2.0, 2.0, 0.3]))
+    normals = surface_normals(cloud)
+    viewpoint = np.array([3.0, 1.0])
+    np.testing.assert_array_equal(
+        facing(cloud, viewpoint, normals=normals), facing(cloud, viewpoint)
+    )
+    with pytest.raises(ValueError, match='normals given'):
+        facing(cloud[:-1], viewpoint, normals=normals)
