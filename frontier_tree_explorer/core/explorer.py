@@ -338,7 +338,7 @@ class Explorer:
             n: node.cloud for n, node in self.tree.nodes.items()
             if node.visited and node.cloud is not None and n in poses
         }
-        constraints = pose_graph.match_constraints(
+        matches = pose_graph.match_constraints(
             {n: poses[n] for n in clouds}, clouds, cfg.refine, free_endpoints=self._free_ends,
             correspondence_distance=cfg.loop_closing.correspondence_distance,
             voxel_pyramid=cfg.loop_closing.voxel_pyramid,
@@ -346,10 +346,13 @@ class Explorer:
         edges = {
             (a, b): e for (a, b), e in self._arrival_edges.items() if a in clouds and b in clouds
         }
-        constraints += pose_graph.edge_constraints(edges)
-        refined = pose_graph.optimize({n: poses[n] for n in clouds}, constraints, self.tree.root)
+        refined, dropped = pose_graph.solve(
+            {n: poses[n] for n in clouds}, matches, pose_graph.edge_constraints(edges),
+            self.tree.root,
+        )
         self._refined = refined
-        LOG.info('final map refined over %d constraints', len(constraints))
+        LOG.info('final map refined over %d pair matches (%d dropped as outliers) and %d edges',
+                 len(matches), dropped, len(edges))
 
     def map_to_odom(self) -> NDArray[np.float64]:
         """Return the pose (3,) of the root (map) frame in the odometry frame."""

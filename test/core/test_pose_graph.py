@@ -12,6 +12,8 @@ from frontier_tree_explorer.core.pose_graph import (
     edge_constraints,
     match_constraints,
     optimize,
+    residual_norms,
+    solve,
 )
 
 TRUE_POSES = {  # in the L-shaped room of test_scan_matching
@@ -122,3 +124,21 @@ def test_no_constraints_changes_nothing():
     assert all(np.array_equal(optimize(poses, [], 0)[n], poses[n]) for n in poses)
     c = Constraint(0, 1, np.zeros(3), np.eye(3))
     assert set(optimize(poses, [c], 0)) == {0, 1}
+
+
+def test_solve_drops_a_wrong_match_that_the_robust_loss_still_follows():
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(room_segments(), TRUE_POSES)
+    start = _perturbed(truth, np.random.default_rng(3))
+    matches = match_constraints(start, clouds, RefineConfig())
+    good = next(c for c in matches if (c.i, c.j) == (0, 1))
+    turned = Constraint(0, 1, compose(good.z, [0.0, 0.0, 0.05]), good.sqrt_information)  # 3 deg
+    with_wrong = [*matches, turned]
+    edges = edge_constraints({})
+    followed = optimize(start, with_wrong, fixed=0)
+    solved, dropped = solve(start, with_wrong, edges, fixed=0)
+    assert dropped >= 1
+    assert residual_norms(solved, [turned])[0] > 5.0  # the wrong match is off the solution
+    assert _errors(followed, truth) > 0.02
+    assert _errors(solved, truth) < 0.01
+    assert solve(start, matches, edges, fixed=0)[1] == 0  # nothing to drop: one solution
