@@ -680,7 +680,8 @@ class Explorer:
         self._mark_known_in(merged, self._poses()[node])
         if not groups:
             return []
-        field = planning.distance_field(traversable, robot_cell)
+        graph = planning.GridGraph(traversable)  # the robot's and the children's fields
+        field = graph.fields([robot_cell])[0]
         existing = self._unexplored_positions_in(node)
         children: list[tuple[int, NDArray[np.int64]]] = []
         for group in groups:
@@ -698,7 +699,7 @@ class Explorer:
             children.append((child, cell))
             self._frontier_points[child] = np.asarray(group.middle, dtype=float)
             existing = np.vstack([existing.reshape(-1, 2), rep[None, :]])
-        self._add_sibling_edges(node, children, traversable, grid.resolution)
+        self._add_sibling_edges(node, children, graph, grid.resolution)
         self._pose_cache = None
         return [c for c, _ in children]
 
@@ -706,12 +707,18 @@ class Explorer:
         self,
         node: int,
         children: list[tuple[int, NDArray[np.int64]]],
-        traversable: NDArray[np.bool_],
+        graph: planning.GridGraph,
         resolution: float,
     ) -> None:
-        """Store ``Edge-`` between every pair of new siblings (A* distance on the local grid)."""
-        for i, (a, cell_a) in enumerate(children[:-1]):
-            field = planning.distance_field(traversable, cell_a)
+        """Store ``Edge-`` between every pair of new siblings (A* distance on the local grid).
+
+        ``graph`` is the local grid's traversable cells; one Dijkstra run gives every child's
+        distance field.
+        """
+        if len(children) < 2:
+            return
+        fields = graph.fields([cell for _, cell in children[:-1]])
+        for i, ((a, _), field) in enumerate(zip(children[:-1], fields, strict=True)):
             pose_a = self.tree.predicted[(node, a)].transform
             for b, cell_b in children[i + 1:]:
                 d = field[cell_b[0], cell_b[1]]

@@ -17,7 +17,8 @@ the fallback) and, past it, finishes the query with ``scipy.sparse.csgraph.dijks
 grid graph of the traversable cells (``GridGraph``), which needs about 25 ms for a fully
 traversable 400 x 400 grid and a few ms for a typical local map. Both give an optimal path
 length; ties may give different cells. ``distance_field`` gives the geodesic distance from one
-cell to every cell in one Dijkstra run, for one node to many candidates at once.
+cell to every cell in one Dijkstra run, for one node to many candidates at once;
+``GridGraph.fields`` does it for several cells on one graph (a node and its new children).
 """
 
 from __future__ import annotations
@@ -281,6 +282,24 @@ class GridGraph:
             out[ok] = block
         return out
 
+    def fields(
+        self, starts: ArrayLike, *, snap_radius_cells: float = 6
+    ) -> NDArray[np.float64]:
+        """Return ``(K, rows, cols)`` geodesic distances [cells] from ``(K, 2)`` start cells.
+
+        Each start is first snapped to the graph (``snap_to_traversable``); a start that cannot
+        be snapped gets an all-``inf`` field. One Dijkstra run for all of them on this graph.
+        """
+        cells = [
+            snap_to_traversable(self.traversable, s, snap_radius_cells)
+            for s in np.asarray(starts).reshape(-1, 2)
+        ]
+        out = np.full((len(cells), *self.shape), np.inf)
+        ok = [i for i, cell in enumerate(cells) if cell is not None]
+        if ok:
+            out[ok] = self.distances([cells[i] for i in ok])
+        return out
+
     def path(
         self, start: tuple[int, int], goal: tuple[int, int]
     ) -> tuple[float, NDArray[np.int64]]:
@@ -312,11 +331,9 @@ def distance_field(
     ``inf`` where unreachable; a non-traversable start is first snapped (``snap_to_traversable``);
     all ``inf`` when that fails. Raises ``PlanningError`` when ``start`` is outside the grid.
     """
-    mask = _check_mask(traversable)
-    cell = snap_to_traversable(mask, start, snap_radius_cells)
-    if cell is None:
-        return np.full(mask.shape, np.inf)
-    return GridGraph(mask).distances([cell])[0]
+    graph = GridGraph(traversable)
+    _check_cell(start, graph.shape, 'start')
+    return graph.fields([start], snap_radius_cells=snap_radius_cells)[0]
 
 
 def _octile(dr: int, dc: int) -> float:

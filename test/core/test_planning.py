@@ -250,6 +250,22 @@ def test_distance_field_unreachable_and_snap():
     assert np.isinf(distance_field(mask, (0, 3), snap_radius_cells=0)).all()
 
 
+def test_grid_graph_fields_snap_each_start_and_match_distance_field():
+    mask = np.ones((6, 6), dtype=bool)
+    mask[:, 3] = False
+    mask[5, 0] = False
+    graph = GridGraph(mask)
+    starts = [(0, 0), (0, 3), (5, 0), (4, 5)]
+    fields = graph.fields(starts, snap_radius_cells=1)
+    assert fields.shape == (4, 6, 6)
+    for start, field in zip(starts, fields, strict=True):
+        np.testing.assert_array_equal(field, distance_field(mask, start, snap_radius_cells=1))
+    assert fields[1, 0, 2] == 0.0  # (0, 3) is a wall cell: snapped to (0, 2)
+    assert fields[2, 4, 0] == 0.0  # (5, 0) snapped to (4, 0)
+    assert np.isinf(fields[3, :, :3]).all()  # the wall column cuts (4, 5) off the left half
+    assert np.isinf(graph.fields([(0, 3)], snap_radius_cells=0)).all()
+
+
 def test_grid_graph_many_sources():
     mask = np.ones((4, 7), dtype=bool)
     graph = GridGraph(mask)
