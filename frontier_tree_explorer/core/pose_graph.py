@@ -84,7 +84,9 @@ def match_constraints(
         return []
     ends = free_endpoints or {}
     profiles = {n: sm.RangeProfile.of(clouds[n], ends.get(n)) for n in ids}
-    normals = {n: sm.surface_normals(clouds[n]) for n in ids}  # once per cloud, not per pair
+    # once per cloud, not per pair
+    normals = {n: sm.surface_normals(clouds[n]) for n in ids}
+    trees = {n: cKDTree(clouds[n]) for n in ids}
     xy = np.array([poses[n][:2] for n in ids])
     pairs = cKDTree(xy).query_pairs(config.max_pair_distance, output_type='ndarray')
     out = []
@@ -95,7 +97,7 @@ def match_constraints(
             result = sm.refine_pose(
                 clouds[i], clouds[j], guess,
                 correspondence_distance=correspondence_distance, voxel_pyramid=voxel_pyramid,
-                both_clouds=True, normals=(normals[i], normals[j]),
+                both_clouds=True, normals=(normals[i], normals[j]), reference_tree=trees[i],
             )
         except ScanMatchError:
             continue
@@ -106,11 +108,12 @@ def match_constraints(
         ):
             continue
         if result.matching_ratio < config.min_ratio and not _consistent(
-            (clouds[i], profiles[i]), (clouds[j], profiles[j]), result.transform, config,
-            correspondence_distance,
+            (clouds[i], profiles[i], trees[i]), (clouds[j], profiles[j], trees[j]),
+            result.transform, config, correspondence_distance,
         ):
             continue
-        seen = sm.overlap(clouds[i], clouds[j], result.transform, correspondence_distance)
+        seen = sm.overlap(clouds[i], clouds[j], result.transform, correspondence_distance,
+                          reference_tree=trees[i])
         out.append(Constraint(i, j, np.asarray(result.transform, dtype=float),
                               _match_whitening(clouds[j], seen, normals[j])))
     return out
@@ -123,22 +126,24 @@ def _finite_points(cloud: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _consistent(
-    first: tuple[NDArray[np.float64], sm.RangeProfile],
-    second: tuple[NDArray[np.float64], sm.RangeProfile],
+    first: tuple[NDArray[np.float64], sm.RangeProfile, cKDTree],
+    second: tuple[NDArray[np.float64], sm.RangeProfile, cKDTree],
     transform: NDArray[np.float64],
     config: RefineConfig,
     distance: float,
 ) -> bool:
     """Whether the match ``transform`` (3,) of ``second`` in ``first`` is consistent both ways.
 
-    Each side is a node's cloud (N, 2) and its range profile. In each direction at least
-    ``min_consistent_points`` points match, and of the matched and seen-through points
+    Each side is a node's cloud (N, 2), its range profile and its cKDTree. In each direction
+    at least ``min_consistent_points`` points match, and of the matched and seen-through points
     (``scan_matching.consistency_counts``) at least ``min_consistency`` are matched.
     """
-    for (ref, profile), (cur, _), pose in (
+    for (ref, profile, tree), (cur, _, _), pose in (
         (first, second, transform), (second, first, inverse(transform)),
     ):
-        matched, through = sm.consistency_counts(ref, profile, cur, pose, distance=distance)
+        matched, through = sm.consistency_counts(
+            ref, profile, cur, pose, distance=distance, reference_tree=tree
+        )
         if matched < config.min_consistent_points:
             return False
         if matched < config.min_consistency * (matched + through):

@@ -484,6 +484,7 @@ def refine_pose(
     voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
     both_clouds: bool = False,
     normals: tuple[Normals, Normals] | None = None,
+    reference_tree: cKDTree | None = None,
 ) -> MatchResult:
     """ICP of ``current`` on ``reference`` from ``initial_guess`` only: localization, not search.
 
@@ -492,7 +493,8 @@ def refine_pose(
     ``rotation_guess`` is the guess's heading. ``both_clouds``: the reference is one scan taken
     at its frame's origin, and ICP uses only the wall faces both scanners face
     (``visible_to_both``, with the two clouds' ``normals`` when given); the matching ratio still
-    counts all points (eq. 3). Raises ``ScanMatchError`` for fewer than 10 points.
+    counts all points (eq. 3). ``reference_tree``: the reference's cKDTree if already built
+    (``tree_of``). Raises ``ScanMatchError`` for fewer than 10 points.
     """
     ref, cur = _finite_clouds(reference, current)
     guess = np.asarray(initial_guess, dtype=float).reshape(3)
@@ -501,7 +503,7 @@ def refine_pose(
     )
     pyramid = _Pyramid(ref_icp, voxel_pyramid)
     pose = pyramid.align(pyramid.sources(cur_icp), guess, slice(0, None))
-    tree = cKDTree(ref)
+    tree = tree_of(ref, reference_tree)
     moved = transform_points(pose, cur)
     return MatchResult(
         transform=pose,
@@ -617,19 +619,33 @@ def visible_to_both(
 
 
 def overlap(
-    reference: ArrayLike, current: ArrayLike, transform: ArrayLike, distance: float
+    reference: ArrayLike, current: ArrayLike, transform: ArrayLike, distance: float,
+    *, reference_tree: cKDTree | None = None,
 ) -> NDArray[np.bool_]:
     """Mask (N,) of the ``current`` points with a ``reference`` point within ``distance`` [m].
 
     ``current`` (N, 2) is moved by ``transform`` (3,) into the reference frame first. What a
     match pins down is what both clouds see: a corner only the current scan sees constrains
-    nothing (a corridor seen by both still slides along its length).
+    nothing (a corridor seen by both still slides along its length). ``reference_tree``: the
+    reference's cKDTree if already built (``tree_of``).
     """
     moved = transform_points(transform, np.asarray(current, dtype=float).reshape(-1, 2))
-    dist, _ = cKDTree(np.asarray(reference, dtype=float).reshape(-1, 2)).query(
-        moved, distance_upper_bound=distance
-    )
+    dist, _ = tree_of(reference, reference_tree).query(moved, distance_upper_bound=distance)
     return np.isfinite(dist)
+
+
+def tree_of(points: ArrayLike, tree: cKDTree | None = None) -> cKDTree:
+    """The cKDTree of ``(N, 2)`` points: ``tree`` when given (it must hold N points), else built.
+
+    A cloud matched against many others (the refinement's pairs) builds its tree once.
+    """
+    if tree is None:
+        return cKDTree(np.asarray(points, dtype=float).reshape(-1, 2))
+    count = len(np.asarray(points).reshape(-1, 2))
+    if tree.n != count:
+        msg = f'a cKDTree of {tree.n} points given for {count} points'
+        raise ValueError(msg)
+    return tree
 
 
 # --------------------------------------------------------------------------------------------
@@ -684,6 +700,7 @@ def consistency_counts(
     *,
     distance: float,
     tolerance: float = 0.1,
+    reference_tree: cKDTree | None = None,
 ) -> tuple[int, int]:
     """``(matched, seen_through)``: how a match's ``current`` points sit in the reference scan.
 
@@ -694,12 +711,11 @@ def consistency_counts(
     standing in the reference scan's free space. The points the reference scanner could not see
     (behind its walls, beyond its range) count as neither: a scan through a door shares few
     points with the room behind it, and none of them contradicts it. Eq. 3 divides by all the
-    points, which rejects such a correct match.
+    points, which rejects such a correct match. ``reference_tree``: the reference's cKDTree if
+    already built (``tree_of``).
     """
     moved = transform_points(transform, np.asarray(current, dtype=float).reshape(-1, 2))
-    dist, _ = cKDTree(np.asarray(reference, dtype=float).reshape(-1, 2)).query(
-        moved, distance_upper_bound=distance
-    )
+    dist, _ = tree_of(reference, reference_tree).query(moved, distance_upper_bound=distance)
     matched = np.isfinite(dist)
     seen_range = profile.ranges[_bearing_bins(moved)]
     with np.errstate(invalid='ignore'):  # NaN: the reference saw nothing in that bin

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core.errors import ScanMatchError
 from frontier_tree_explorer.core.geometry import relative, transform_points, wrap_angle
@@ -27,6 +28,7 @@ from frontier_tree_explorer.core.scan_matching import (
     search_histograms,
     similarity,
     surface_normals,
+    tree_of,
     visible_to_both,
 )
 
@@ -405,3 +407,23 @@ def test_normals_computed_once_give_the_same_faces_and_must_fit_the_cloud():
     )
     with pytest.raises(ValueError, match='normals given'):
         facing(cloud[:-1], viewpoint, normals=normals)
+
+
+def test_a_reference_tree_built_once_gives_the_same_match_and_must_fit_the_cloud():
+    left, right = np.array([2.0, 2.0, 0.3]), np.array([2.6, 2.3, 0.5])
+    a, b = raycast(room_segments(), left), raycast(room_segments(), right)
+    guess = relative(left, right) + np.array([0.05, -0.05, 0.01])
+    tree = cKDTree(a)
+    own = refine_pose(a, b, guess, both_clouds=True)
+    shared = refine_pose(a, b, guess, both_clouds=True, reference_tree=tree)
+    np.testing.assert_array_equal(shared.transform, own.transform)
+    assert shared.matching_ratio == own.matching_ratio
+    profile = RangeProfile.of(a)
+    assert consistency_counts(a, profile, b, own.transform, distance=0.1, reference_tree=tree) \
+        == consistency_counts(a, profile, b, own.transform, distance=0.1)
+    np.testing.assert_array_equal(
+        overlap(a, b, own.transform, 0.1, reference_tree=tree), overlap(a, b, own.transform, 0.1)
+    )
+    assert tree_of(a, tree) is tree
+    with pytest.raises(ValueError, match='cKDTree of'):
+        overlap(a[:-1], b, own.transform, 0.1, reference_tree=tree)
