@@ -106,6 +106,10 @@ class RefineConfig:
     min_consistency: float = 0.9  # ... this share of matched / (matched + seen through)
     max_correction_m: float = 0.3  # ... within this of the current relative pose [m]
     max_correction_rad: float = 0.1  # ... and this in heading [rad]
+    # keyframes: the scans taken while tracking between nodes (every 2 m), with odometry between
+    keyframe_node_matches: int = 4  # match each with this many nearest nodes (0: no keyframes)
+    keyframe_matches: int = 2  # ... and with this many nearest other keyframes
+    keyframe_radius: float = 6.0  # ... within this distance [m]
 
 
 @dataclasses.dataclass
@@ -311,9 +315,10 @@ def validate(cfg: ExplorerConfig) -> None:
         'loop_closing.max_translation_correction', 'loop_closing.max_rotation_correction',
         'loop_closing.max_tracking_translation', 'loop_closing.max_tracking_rotation',
         'known.entropy_limit', 'refine.max_pair_distance', 'refine.max_correction_m',
-        'refine.max_correction_rad', 'explore.potential_scale', 'sim.scanner_fov_deg',
-        'sim.scanner_max_range', 'sim.dt', 'sim.scan_rate', 'node.sensor_timeout',
-        'node.collision_distance', 'node.goal_tolerance', 'node.status_period',
+        'refine.max_correction_rad', 'refine.keyframe_radius', 'explore.potential_scale',
+        'sim.scanner_fov_deg', 'sim.scanner_max_range', 'sim.dt', 'sim.scan_rate',
+        'node.sensor_timeout', 'node.collision_distance', 'node.goal_tolerance',
+        'node.status_period',
     )
     r = cfg.robot
     _require(r.inflation_margin >= 0, 'robot.inflation_margin', r.inflation_margin, '>= 0')
@@ -360,6 +365,9 @@ def validate(cfg: ExplorerConfig) -> None:
              'in (0, 1]')
     _require(rf.min_consistent_points >= 1, 'refine.min_consistent_points',
              rf.min_consistent_points, '>= 1')
+    for name in ('keyframe_node_matches', 'keyframe_matches'):
+        value = getattr(rf, name)
+        _require(value >= 0, f'refine.{name}', value, '>= 0')
     for name in ('translation_per_m', 'rotation_per_m', 'rotation_per_rad'):
         value = getattr(cfg.odometry_noise, name)
         _require(value >= 0, f'odometry_noise.{name}', value, '>= 0')

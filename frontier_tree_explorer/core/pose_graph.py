@@ -70,28 +70,32 @@ def match_constraints(
     free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
     correspondence_distance: float = 0.1,
     voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
+    pairs: Sequence[tuple[int, int]] | None = None,
 ) -> list[Constraint]:
-    """Match every pair of nodes closer than ``max_pair_distance``; the accepted constraints.
+    """Match ``pairs`` of scans (every two closer than ``max_pair_distance`` when None).
 
     ``poses`` (3,), ``clouds`` (N, 2) and ``free_endpoints`` (M, 2) (the readings without a
-    return; all in the node's frame) of the visited nodes. A match within ``max_correction_m``
-    / ``max_correction_rad`` of the current relative pose is accepted with a matching ratio
-    (eq. 3) of at least ``min_ratio``, or when it is consistent both ways (``_consistent``).
+    return; all in the scan's frame) of the visited nodes (and keyframes). A match within
+    ``max_correction_m`` / ``max_correction_rad`` of the current relative pose is accepted with a
+    matching ratio (eq. 3) of at least ``min_ratio``, or when it is consistent both ways
+    (``_consistent``); the accepted constraints.
     """
     clouds = {n: _finite_points(c) for n, c in clouds.items()}
     ids = sorted(n for n in poses if n in clouds and len(clouds[n]) >= 10)
     if len(ids) < 2:
         return []
+    if pairs is None:
+        pairs = close_pairs({n: poses[n] for n in ids}, config.max_pair_distance)
+    usable = set(ids)
+    pairs = [(i, j) for i, j in pairs if i in usable and j in usable]
+    used = sorted({n for pair in pairs for n in pair})
     ends = free_endpoints or {}
-    profiles = {n: sm.RangeProfile.of(clouds[n], ends.get(n)) for n in ids}
+    profiles = {n: sm.RangeProfile.of(clouds[n], ends.get(n)) for n in used}
     # once per cloud, not per pair
-    normals = {n: sm.surface_normals(clouds[n]) for n in ids}
-    trees = {n: cKDTree(clouds[n]) for n in ids}
-    xy = np.array([poses[n][:2] for n in ids])
-    pairs = cKDTree(xy).query_pairs(config.max_pair_distance, output_type='ndarray')
+    normals = {n: sm.surface_normals(clouds[n]) for n in used}
+    trees = {n: cKDTree(clouds[n]) for n in used}
     out = []
-    for a, b in pairs:
-        i, j = ids[a], ids[b]
+    for i, j in pairs:
         guess = relative(poses[i], poses[j])
         try:
             result = sm.refine_pose(
@@ -117,6 +121,60 @@ def match_constraints(
         out.append(Constraint(i, j, np.asarray(result.transform, dtype=float),
                               _match_whitening(clouds[j], seen, normals[j])))
     return out
+
+
+def close_pairs(
+    poses: Mapping[int, NDArray[np.float64]], distance: float
+) -> list[tuple[int, int]]:
+    """Every two ids whose poses (3,) lie closer than ``distance`` [m], ``(lower, higher)``."""
+    ids = sorted(poses)
+    if len(ids) < 2:
+        return []
+    xy = np.array([poses[n][:2] for n in ids])
+    close = cKDTree(xy).query_pairs(distance, output_type='ndarray')
+    return [(ids[a], ids[b]) for a, b in close]
+
+
+def keyframe_pairs(
+    nodes: Mapping[int, NDArray[np.float64]],
+    keyframes: Mapping[int, NDArray[np.float64]],
+    linked: set[tuple[int, int]],
+    config: RefineConfig,
+) -> list[tuple[int, int]]:
+    """The pairs to match for keyframes: each with its nearest nodes and nearest keyframes.
+
+    ``nodes`` and ``keyframes`` map ids to poses (3,) (keyframe ids distinct from node ids);
+    ``keyframe_node_matches`` nearest nodes and ``keyframe_matches`` nearest other keyframes
+    within ``keyframe_radius`` [m], each pair once, leaving out the ``linked`` pairs
+    ``(min id, max id)`` (consecutive keyframes, which odometry joins already).
+    """
+    if not keyframes or config.keyframe_node_matches == 0:
+        return []
+    kf_ids = sorted(keyframes)
+    kf_xy = np.array([keyframes[k][:2] for k in kf_ids])
+    chosen: dict[tuple[int, int], None] = {}
+    wanted = ((nodes, config.keyframe_node_matches), (keyframes, config.keyframe_matches))
+    for pool, count in wanted:
+        ids = sorted(pool)
+        if count == 0 or not ids:
+            continue
+        tree = cKDTree(np.array([pool[n][:2] for n in ids]))
+        # a keyframe is its own nearest keyframe, and linked pairs are skipped: ask for more
+        extra = 1 + 2 * (pool is keyframes)
+        dist, index = tree.query(kf_xy, k=min(count + extra, len(ids)),
+                                 distance_upper_bound=config.keyframe_radius)
+        for k, row_d, row_i in zip(kf_ids, dist.reshape(len(kf_ids), -1),
+                                   index.reshape(len(kf_ids), -1), strict=True):
+            taken = 0
+            for d, i in zip(row_d, row_i, strict=True):
+                if taken == count or not np.isfinite(d):
+                    break
+                key = (min(k, ids[i]), max(k, ids[i]))
+                if ids[i] == k or key in linked:
+                    continue
+                chosen.setdefault(key, None)
+                taken += 1
+    return list(chosen)
 
 
 def _finite_points(cloud: NDArray[np.float64]) -> NDArray[np.float64]:
