@@ -190,3 +190,29 @@ def test_join_maps_leaves_one_map_and_records_the_match() -> None:
     assert len(explorer.tree.maps) == 1
     final = [c for c in explorer.loop_closures if c.kind == 'final']
     assert final and np.hypot(*(final[0].z[:2] - goal[:2])) < 0.05
+
+
+def test_tracking_scans_are_kept_as_keyframes_linked_by_odometry() -> None:
+    room, free_ends = _open_room()
+    explorer = Explorer(ExplorerConfig())
+    decision = explorer.step(Observation(room, free_ends, np.zeros(3)))
+    target = decision.target_node
+    moved = np.array([0.5, 0.0, 0.0])  # odometry while following the path
+    explorer.track(Observation(transform_points([-0.5, 0.0, 0.0], room), free_ends, moved))
+    assert len(explorer._keyframes) == 1
+    keyframe = explorer._keyframes[0]
+    assert keyframe.node == 0
+    assert keyframe.in_node == pytest.approx(moved, abs=0.05)  # tracked on the root's map
+    a, b, z = explorer._odometry_links[0]
+    assert (a, b) == (0, -1) and z == pytest.approx(moved)
+    # the first visit of the target continues the chain from the keyframe
+    arrival = decision.goal_pose
+    explorer.step(Observation(room, free_ends, arrival))
+    a, b, z = explorer._odometry_links[-1]
+    assert (a, b) == (-1, target)
+    assert z == pytest.approx([arrival[0] - 0.5, arrival[1], arrival[2]], abs=1e-9)
+
+    off = Explorer(ExplorerConfig().replace(refine__keyframe_node_matches=0))
+    off.step(Observation(room, free_ends, np.zeros(3)))
+    off.track(Observation(room, free_ends, moved))
+    assert off._keyframes == [] and off._odometry_links == []

@@ -9,7 +9,9 @@ from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.geometry import compose, relative
 from frontier_tree_explorer.core.pose_graph import (
     Constraint,
+    close_pairs,
     edge_constraints,
+    keyframe_pairs,
     match_constraints,
     optimize,
     residual_norms,
@@ -142,3 +144,60 @@ def test_solve_drops_a_wrong_match_that_the_robust_loss_still_follows():
     assert _errors(followed, truth) > 0.02
     assert _errors(solved, truth) < 0.01
     assert solve(start, matches, edges, fixed=0)[1] == 0  # nothing to drop: one solution
+
+
+def test_keyframe_pairs_take_the_nearest_nodes_and_keyframes_within_the_radius_once():
+    nodes = {0: np.zeros(3), 1: np.array([4.0, 0.0, 0.0]), 2: np.array([30.0, 0.0, 0.0])}
+    keyframes = {-1: np.array([1.0, 0.0, 0.0]), -2: np.array([1.8, 0.0, 0.0]),
+                 -3: np.array([3.0, 0.0, 0.0])}
+    linked = {(-2, -1), (-3, -2)}  # consecutive keyframes: odometry joins them already
+    config = RefineConfig(keyframe_node_matches=1, keyframe_matches=1, keyframe_radius=6.0)
+    pairs = keyframe_pairs(nodes, keyframes, linked, config)
+    assert len(pairs) == len(set(pairs))
+    # each keyframe's nearest node (node 2 is beyond the radius); -1 and -3 are each other's
+    # nearest keyframe not linked to them, a pair taken once
+    assert set(pairs) == {(-1, 0), (-2, 0), (-3, 1), (-3, -1)}
+    assert keyframe_pairs(nodes, keyframes, linked, RefineConfig(keyframe_node_matches=0)) == []
+    assert close_pairs(nodes, 5.0) == [(0, 1)]
+
+
+def _hall_with_pillars():
+    """A 14 x 4 m hall with four square pillars: a scan pins the position along it."""
+    segs = [[0, 0, 14, 0], [14, 0, 14, 4], [14, 4, 0, 4], [0, 4, 0, 0]]
+    for x, y in ((2.5, 1.0), (6.0, 3.0), (9.5, 1.0), (12.5, 3.0)):
+        segs += [[x, y, x + 0.4, y], [x + 0.4, y, x + 0.4, y + 0.4],
+                 [x + 0.4, y + 0.4, x, y + 0.4], [x, y + 0.4, x, y]]
+    return np.array(segs, dtype=float)
+
+
+ODOMETRY_COVARIANCE = np.diag([0.04**2, 0.04**2, 0.01**2])  # a 2 m hop of 2 % odometry
+
+
+def test_keyframes_between_far_nodes_correct_what_the_nodes_alone_cannot():
+    segs = _hall_with_pillars()
+    xs = [1.0, 3.0, 5.0, 7.0, 9.0, 11.0, 13.0]  # node 0, five keyframes, node 1
+    ids = [0, -1, -2, -3, -4, -5, 1]
+    truth_world = {n: np.array([x, 2.0, 0.0]) for n, x in zip(ids, xs, strict=True)}
+    truth = _in_root(truth_world)
+    clouds = _clouds(segs, truth_world)
+    # odometry that drifts: 2 % long and turning 0.3 degree per hop
+    links = {}
+    for a, b in zip(ids[:-1], ids[1:], strict=True):
+        z = relative(truth[a], truth[b])
+        links[(a, b)] = (np.array([1.02 * z[0], z[1], z[2] + 0.005]), ODOMETRY_COVARIANCE)
+    start = {0: np.zeros(3)}
+    for a, b in zip(ids[:-1], ids[1:], strict=True):
+        start[b] = compose(start[a], links[(a, b)][0])
+    config = RefineConfig(keyframe_radius=8.0)
+    nodes = {n: start[n] for n in (0, 1)}
+    keyframes = {n: start[n] for n in ids[1:-1]}
+    assert close_pairs(nodes, config.max_pair_distance) == []  # 12 m apart: not matched
+    alone = solve(nodes, [], edge_constraints({(0, 1): (start[1], 6 * ODOMETRY_COVARIANCE)}), 0)[0]
+    assert np.hypot(*(alone[1][:2] - truth[1][:2])) > 0.2
+    linked = {(min(a, b), max(a, b)) for a, b in links}
+    pairs = keyframe_pairs(nodes, keyframes, linked, config)
+    matches = match_constraints(start, clouds, config, pairs=pairs)
+    assert len(matches) >= 6
+    refined, _ = solve(start, matches, edge_constraints(links), 0)
+    assert _errors({1: refined[1]}, {1: truth[1]}) < 0.03
+    assert abs(refined[1][2] - truth[1][2]) < 0.01
