@@ -47,7 +47,7 @@ explorer:
     known.entropy_limit: 5.0          # [nats]
     # final map refinement: pose graph over pairwise matches of nearby nodes (beyond the paper)
     refine.enabled: true
-    refine.max_pair_distance: 10.0    # match every two visited nodes closer than this [m]
+    refine.max_pair_distance: 6.0     # match every two visited nodes closer than this [m]
     refine.min_ratio: 0.5             # accept a pair's match with Cor (eq. 3) above this, or ...
     refine.min_consistent_points: 100 # ... with this many points matched each way, and ...
     refine.min_consistency: 0.9       # ... this share of matched / (matched + seen through)

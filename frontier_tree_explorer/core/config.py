@@ -100,7 +100,7 @@ class RefineConfig:
     """The final map's pose-graph refinement (``core/pose_graph.py``; beyond the paper)."""
 
     enabled: bool = True  # off: the final map is drawn at the IEKF-corrected poses
-    max_pair_distance: float = 10.0  # match every two visited nodes closer than this [m]
+    max_pair_distance: float = 6.0  # match every two visited nodes closer than this [m]
     min_ratio: float = 0.5  # accept a pair's match with Cor (eq. 3) above this, or ...
     min_consistent_points: int = 100  # ... with this many points matched each way, and ...
     min_consistency: float = 0.9  # ... this share of matched / (matched + seen through)

@@ -198,6 +198,7 @@ class Explorer:
         self._global_cache: tuple[tuple[int, int, int, bool], LocalGrid] | None = None
         # visited nodes' poses (3,) in the root frame after the final refinement (pose_graph)
         self._refined: dict[int, NDArray[np.float64]] | None = None
+        self._refined_keyframes: dict[int, NDArray[np.float64]] | None = None
         # each actual edge (transform, covariance) as made on arrival, before any IEKF update
         self._arrival_edges: dict[tuple[int, int], tuple[NDArray, NDArray]] = {}
         # the refinement's keyframes (``track``), keyframe k has the pose-graph id -(k + 1);
@@ -221,6 +222,7 @@ class Explorer:
         t0 = time.perf_counter()
         self.steps += 1
         self._refined = None  # refined for a map drawn before this step: stale now
+        self._refined_keyframes = None
         if self.steps > self.config.explore.max_steps:
             LOG.warning('stopping: %d decision steps reached', self.config.explore.max_steps)
             if self._nearest is None:
@@ -324,11 +326,13 @@ class Explorer:
         Rendered again from every visited node's cloud at the node's pose from the (IEKF-
         corrected) actual edges, one grid in the root frame: the paper's map after its edges were
         corrected, without the half-cell jitter that resampling local maps into one frame adds
-        at every wall. Cached until the next step.
+        at every wall; after the final refinement (``finish_map``) at the refined poses, with the
+        keyframes' clouds (``track``) too. Cached until the next step.
         """
         if self._nearest is not None:
             return self._nearest.grid
-        key = (self.steps, len(self.loop_closures), len(self._free_ends), self._refined is None)
+        key = (self.steps, len(self.loop_closures), len(self._free_ends), self._refined is None,
+               len(self._keyframes))
         if self._global_cache is None or self._global_cache[0] != key:
             self._global_cache = (key, self.render_map().crop_to_known())
         return self._global_cache[1]
@@ -339,27 +343,45 @@ class Explorer:
         like: LocalGrid | None = None,
         poses: Mapping[int, NDArray[np.float64]] | None = None,
     ) -> LocalGrid:
-        """Ray-cast every visited node's cloud into one grid at the nodes' corrected poses.
+        """Ray-cast every visited node's and keyframe's cloud into one grid at corrected poses.
 
         ``root_pose`` (3,) places the root node's frame in the output frame (identity when
         None); ``like`` gives the output lattice (its resolution, origin and shape), else the
         grid spans every node's sensor range at ``grid.resolution``. Drawing on a given lattice
         (a ground truth's, for scoring) avoids resampling a map from one lattice to another,
         which moves walls by up to half a cell. ``poses`` (3,) in the root frame replace the
-        estimates (the simulator's true node poses: the map the same scans make without pose
-        errors); the nearest-frontier baseline keeps no nodes and ignores them.
+        estimates (the simulator's true poses: the map the same scans make without pose
+        errors); then only the nodes and keyframes (id -(k + 1) for the k-th, ``keyframe_count``)
+        in it are drawn. Without ``poses`` the keyframes are drawn once refined: during the
+        exploration the map (and the final sweep's frontiers, ``_final_sweep``) is the nodes'.
+        The nearest-frontier baseline keeps no nodes and ignores them.
         """
         if self._nearest is not None:
             return self._nearest.render_map(root_pose, like)
         place = np.zeros(3) if root_pose is None else as_pose(root_pose)
-        poses = self._final_poses() if poses is None else poses
+        if poses is None:
+            poses = self._final_poses() | (self._refined_keyframes or {})
         visited = [n for n in sorted(self._free_ends) if n in poses]
+        keyframes = [k for k in range(-1, -len(self._keyframes) - 1, -1) if k in poses]
         return render_scans(
-            [compose(place, poses[n]) for n in visited],
-            [self.tree.nodes[n].cloud for n in visited],
-            [self._free_ends[n] for n in visited],
+            [compose(place, poses[n]) for n in visited + keyframes],
+            [self.tree.nodes[n].cloud for n in visited]
+            + [self._keyframes[-k - 1].cloud for k in keyframes],
+            [self._free_ends[n] for n in visited]
+            + [self._keyframes[-k - 1].free_endpoints for k in keyframes],
             self.config, like,
         )
+
+    @property
+    def keyframe_count(self) -> int:
+        """How many keyframes (``track``'s scans) the refinement and the map hold."""
+        return len(self._keyframes)
+
+    def _keyframe_estimates(self) -> dict[int, NDArray[np.float64]]:
+        """Root-frame keyframe poses on their nodes' (IEKF-corrected) poses."""
+        poses = self._poses()
+        return {-(k + 1): compose(poses[kf.node], kf.in_node)
+                for k, kf in enumerate(self._keyframes) if kf.node in poses}
 
     def _final_poses(self) -> dict[int, NDArray[np.float64]]:
         """Root-frame poses, the refined ones (``_refine``) in place once exploration ended."""
@@ -396,10 +418,7 @@ class Explorer:
             if node.visited and node.cloud is not None and n in poses
         }
         nodes = {n: poses[n] for n in clouds}
-        keyframes = {
-            -(k + 1): compose(poses[kf.node], kf.in_node)
-            for k, kf in enumerate(self._keyframes) if kf.node in poses
-        }
+        keyframes = self._keyframe_estimates()
         free_ends = dict(self._free_ends)
         for kid in keyframes:
             clouds[kid] = self._keyframes[-kid - 1].cloud
@@ -427,6 +446,7 @@ class Explorer:
             everything, matches, pose_graph.edge_constraints(edges | odometry), self.tree.root,
         )
         self._refined = {n: refined[n] for n in nodes}
+        self._refined_keyframes = {k: refined[k] for k in keyframes}
         LOG.info('final map refined over %d matches (%d dropped as outliers) of %d nodes and %d '
                  'keyframes, %d edges and %d odometry links', len(matches), dropped, len(nodes),
                  len(keyframes), len(edges), len(odometry))

@@ -7,11 +7,11 @@ the ground truth: coverage, map IoU, node pose errors and false loop closings. T
 is what the simulated robot really drove (its true path length, back-offs after bumps included),
 also on moves it was blocked on part way, not the planned paths' lengths.
 
-Two coverages: ``coverage`` scores the map the robot made (its scans at its estimated node
-poses); ``RunResult.true_pose_coverage`` scores the same scans drawn at the nodes' true poses,
-what the exploration observed whatever the pose errors. At 0.05 m cells a wall drawn one cell off
-loses its whole row of free cells from ``coverage``; the gap between the two is map accuracy,
-not exploration.
+Two coverages: ``coverage`` scores the map the robot made (its nodes' and keyframes' scans at
+their estimated poses); ``RunResult.true_pose_coverage`` scores the same scans drawn at their
+true poses, what the exploration observed whatever the pose errors. At 0.05 m cells a wall
+drawn one cell off loses its whole row of free cells from ``coverage``; the gap between the two
+is map accuracy, not exploration.
 """
 
 from __future__ import annotations
@@ -101,6 +101,7 @@ def run_exploration(
     true_path = [sim.true_pose[:2].copy()]
     true_at_step: dict[int, NDArray[np.float64]] = {}
     node_truth: dict[int, NDArray[np.float64]] = {}
+    keyframe_truth: dict[int, NDArray[np.float64]] = {}  # keyframe id -> its true pose (3,)
     decision_ms: list[float] = []
     curve: list[tuple[float, float]] = []
     travel_m = 0.0
@@ -123,13 +124,16 @@ def run_exploration(
         if decision.complete or decision.target_node is None:
             break
         driven0 = sim.distance_travelled
-        reached = _follow_with_tracking(sim, explorer, config, decision.path, true_path)
+        reached = _follow_with_tracking(
+            sim, explorer, config, decision.path, true_path, keyframe_truth
+        )
         travel_m += sim.distance_travelled - driven0  # driven, also when blocked part way
         movements += 1
         if not reached:
             explorer.report_unreachable()
     scoring0 = time.perf_counter()
-    final_coverage = _coverage(explorer, config, gt, start, reachable)
+    final_map = _scored_map(explorer, gt, start)
+    final_coverage = _coverage_of(final_map, config, gt, reachable)
     if coverage_every:
         curve.append((travel_m, final_coverage))
     stats = explorer.stats()
@@ -147,14 +151,18 @@ def run_exploration(
         'local_maps_final': int(stats['local_maps']),
         'local_maps_per_step': list(explorer.local_maps_per_step),
         'coverage': final_coverage,
-        'map_iou': _map_iou(explorer, config, gt, start),
+        'map_iou': float(
+            metrics.map_iou(final_map, np.zeros(3), gt, config.grid.free_probability)
+        ),
         'node_pose_error_m_median': _node_pose_error(explorer, node_truth, start),
         'unreachable_targets': int(stats['unreachable_targets']),
         'decisions': explorer.steps,
         'decision_time_ms_median': float(np.median(decision_ms)) if decision_ms else 0.0,
         'sim_time_s': float(sim.time),
     }
-    true_coverage = _true_pose_coverage(explorer, config, gt, start, reachable, node_truth)
+    true_coverage = _true_pose_coverage(
+        explorer, config, gt, start, reachable, node_truth | keyframe_truth
+    )
     scoring += time.perf_counter() - scoring0
     summary['wall_time_s'] = time.perf_counter() - wall0
     return RunResult(
@@ -168,11 +176,13 @@ def _follow_with_tracking(
     config: ExplorerConfig,
     path: NDArray[np.float64],
     true_path: list[NDArray[np.float64]],
+    keyframe_truth: dict[int, NDArray[np.float64]],
 ) -> bool:
     """Drive ``path`` (odometry frame) piece by piece, localizing between pieces.
 
     ``Explorer.track`` returns the whole plan re-expressed in the odometry frame; the robot goes
     on from the waypoint it has reached (``done`` counts them), so every piece moves it forward.
+    The true pose of each keyframe ``track`` keeps goes into ``keyframe_truth``.
     """
     current = path
     done = 0
@@ -186,6 +196,8 @@ def _follow_with_tracking(
             return True
         done += len(piece) - 1
         corrected = explorer.track(observe(sim, config))
+        if explorer.keyframe_count and -explorer.keyframe_count not in keyframe_truth:
+            keyframe_truth[-explorer.keyframe_count] = sim.true_pose.copy()
         if corrected is not None and len(corrected) == len(current):
             current = corrected
 
@@ -214,24 +226,21 @@ def _scored_map(explorer: Explorer, gt: GroundTruthMap, start, poses=None) -> Lo
 
 
 def _coverage(explorer, config, gt, start, reachable, poses=None) -> float:
-    return float(metrics.coverage(
-        _scored_map(explorer, gt, start, poses), np.zeros(3), gt, reachable,
-        config.grid.free_probability,
-    ))
+    return _coverage_of(_scored_map(explorer, gt, start, poses), config, gt, reachable)
+
+
+def _coverage_of(scored: LocalGrid, config, gt, reachable) -> float:
+    return float(metrics.coverage(scored, np.zeros(3), gt, reachable,
+                                  config.grid.free_probability))
 
 
 def _true_pose_coverage(explorer, config, gt, start, reachable, node_truth) -> float:
-    """Coverage of the visited nodes' scans drawn at their true poses (NaN without nodes)."""
+    """Coverage of the visited nodes' and keyframes' scans drawn at their true poses (NaN
+    without nodes)."""
     if config.explore.strategy == 'nearest' or not node_truth:
         return float('nan')
     truth = {n: relative(start, pose) for n, pose in node_truth.items()}
     return _coverage(explorer, config, gt, start, reachable, poses=truth)
-
-
-def _map_iou(explorer, config, gt, start) -> float:
-    return float(metrics.map_iou(
-        _scored_map(explorer, gt, start), np.zeros(3), gt, config.grid.free_probability
-    ))
 
 
 def _node_pose_error(explorer: Explorer, node_truth, start) -> float:

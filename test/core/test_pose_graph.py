@@ -59,7 +59,8 @@ def test_refinement_recovers_perturbed_poses_in_a_room():
     clouds = _clouds(room_segments(), TRUE_POSES)
     rng = np.random.default_rng(3)
     start = _perturbed(truth, rng)
-    constraints = match_constraints(start, clouds, RefineConfig())
+    # pairs up to 10 m: the default 6 m leaves node 4 to the keyframes, which this room has not
+    constraints = match_constraints(start, clouds, RefineConfig(max_pair_distance=10.0))
     assert len(constraints) >= 8
     refined = optimize(start, constraints, fixed=0)
     matched = {c.i for c in constraints} | {c.j for c in constraints}
@@ -132,7 +133,7 @@ def test_solve_drops_a_wrong_match_that_the_robust_loss_still_follows():
     truth = _in_root(TRUE_POSES)
     clouds = _clouds(room_segments(), TRUE_POSES)
     start = _perturbed(truth, np.random.default_rng(3))
-    matches = match_constraints(start, clouds, RefineConfig())
+    matches = match_constraints(start, clouds, RefineConfig(max_pair_distance=10.0))
     good = next(c for c in matches if (c.i, c.j) == (0, 1))
     turned = Constraint(0, 1, compose(good.z, [0.0, 0.0, 0.05]), good.sqrt_information)  # 3 deg
     with_wrong = [*matches, turned]
