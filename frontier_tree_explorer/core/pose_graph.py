@@ -5,9 +5,12 @@ but the poses it leaves still carry every edge's odometry and ICP error off the 
 simulator the nodes of a finished run were 5-10 cm and 0.5 degree (median) off the truth, and a
 map drawn from them shows walls doubled by a cell or two. Before the final map is drawn
 (``Explorer.render_map``), every pair of visited nodes closer than ``refine.max_pair_distance``
-is matched by ICP from its current relative pose (``scan_matching.refine_pose``), and the node
-poses that agree best with all accepted matches and, weakly, with the tree's actual edges are
-found by ``scipy.optimize.least_squares`` with a robust loss, the root held fixed.
+(``close_pairs``), and each keyframe (a scan taken while tracking between nodes) with its
+nearest nodes and keyframes (``keyframe_pairs``), is matched by ICP from its current relative
+pose (``scan_matching.refine_pose``), and the poses that agree best with all accepted matches
+and, weakly, with the tree's actual edges and the keyframes' odometry links are found by
+``scipy.optimize.least_squares`` with a robust loss, the root held fixed. The nodes alone, 5-10
+m apart, leave the map locally right and globally bent (ARCHITECTURE.md, Keyframes).
 
 A match is accepted on eq. 3's ratio, or on its free-space consistency
 (``scan_matching.consistency_counts``): enough points matched, and few walls of either scan
