@@ -265,6 +265,18 @@ class Explorer:
         odom_from_node = compose(obs.odom_pose, inverse(corrected))
         return transform_points(odom_from_node, self._plan_points)
 
+    def add_keyframe(self, obs: Observation) -> None:
+        """Keep a scan taken on the way between nodes for the final refinement (``_refine``).
+
+        For a caller that drives without ``track`` (the ROS node): the scan is placed at the
+        odometry estimate since the last step, no localization; ``track`` keeps its own scans.
+        """
+        if self._nearest is not None or self._current is None or self._odom_at_step is None:
+            return
+        cloud = np.asarray(obs.cloud, dtype=float).reshape(-1, 2)
+        est = compose(self._robot_in_node, relative(self._odom_at_step, obs.odom_pose))
+        self._add_keyframe(obs, cloud, est)
+
     def _add_keyframe(
         self, obs: Observation, cloud: NDArray[np.float64], in_node: NDArray[np.float64]
     ) -> None:

@@ -98,6 +98,7 @@ ZERO_HOLD = 1.0  # zero velocity is repeated this long after a stop (then the no
 GUARD_RADIUS_FACTOR = 0.75  # the guard's body disc: this times robot.radius (~P3-DX half width)
 ODOM_HISTORY = 1000  # odometry poses kept for scan merging
 TRAJECTORY_STEP = 0.1  # the travelled path is recorded every this many metres [m]
+KEYFRAME_EVERY = 2.0  # while driving, a scan is kept for the final map this often [m]
 WARN_PERIOD = 5.0  # throttle of repeated warnings [s]
 
 DRIVING = ('moving', 'blocked')
@@ -198,6 +199,7 @@ class ExplorerNode(Node):
         self._progress_time = 0.0
         self._goal_sent_at = 0.0
         self._trajectory: list[np.ndarray] = []  # odometry-frame positions (2,)
+        self._keyframe_from: np.ndarray | None = None  # odometry pose of the last kept scan
         self._path: np.ndarray | None = None  # (K, 2) the path being followed (odometry frame)
         self._saved_final = False
 
@@ -403,6 +405,7 @@ class ExplorerNode(Node):
             self._set_state('error')
             return
         self.decision = decision
+        self._keyframe_from = np.asarray(obs.odom_pose, dtype=float).copy()
         self._publish_results()
         stats = self.explorer.stats()
         self.get_logger().info(
@@ -466,6 +469,20 @@ class ExplorerNode(Node):
             return
         self._stop_since = None
         self.send_velocity(v, w)
+        self._keep_keyframe(fresh)
+
+    def _keep_keyframe(self, fresh: list[str]) -> None:
+        """Every ``KEYFRAME_EVERY`` of driving, hand the explorer a scan for the final map."""
+        if self._keyframe_from is None or self._pose is None:
+            return
+        if np.hypot(*(self._pose[:2] - self._keyframe_from[:2])) < KEYFRAME_EVERY:
+            return
+        self._keyframe_from = self._pose.copy()
+        try:
+            self.explorer.add_keyframe(self.observation(fresh))
+        except FrontierTreeError as exc:
+            self.get_logger().warning(f'scan not kept for the final map: {exc}',
+                                      throttle_duration_sec=WARN_PERIOD)
 
     def _end_leg(self, why: str) -> None:
         """Give up following the path: an arrival if near the goal, else the target failed.

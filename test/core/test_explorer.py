@@ -216,3 +216,17 @@ def test_tracking_scans_are_kept_as_keyframes_linked_by_odometry() -> None:
     off.step(Observation(room, free_ends, np.zeros(3)))
     off.track(Observation(room, free_ends, moved))
     assert off._keyframes == [] and off._odometry_links == []
+
+
+def test_add_keyframe_places_the_scan_at_the_odometry_estimate() -> None:
+    room, free_ends = _open_room()
+    explorer = Explorer(ExplorerConfig())
+    explorer.add_keyframe(Observation(room, free_ends, np.zeros(3)))  # before any step: ignored
+    assert explorer.keyframe_count == 0
+    explorer.step(Observation(room, free_ends, np.array([1.0, 1.0, 0.5])))
+    explorer.add_keyframe(Observation(room, free_ends, np.array([1.0, 3.0, 0.5])))
+    assert explorer.keyframe_count == 1
+    # 2 m along odometry +y, which is the root's frame turned by -0.5 rad
+    expected = [2.0 * np.sin(0.5), 2.0 * np.cos(0.5), 0.0]
+    assert explorer._keyframes[0].in_node == pytest.approx(expected)
+    assert explorer._odometry_links[0][:2] == (0, -1)

@@ -39,6 +39,7 @@ class StandInExplorer:
         self.steps = 0
         self.unreachable = 0
         self.observations = []
+        self.keyframes = []
 
     def step(self, obs):
         self.steps += 1
@@ -52,6 +53,9 @@ class StandInExplorer:
 
     def report_unreachable(self):
         self.unreachable += 1
+
+    def add_keyframe(self, obs):
+        self.keyframes.append(obs)
 
     def finish_map(self):
         self.finished = getattr(self, 'finished', 0) + 1
@@ -264,3 +268,18 @@ def test_obstacle_on_path_geometry():
     assert hit(0.3, 0.2, on=bend)  # by the second leg, 0.4 m along the path
     # robot 0.1 m off the path: the connector to the path counts too
     assert hit(0.05, 0.05, at=[0.0, -0.1, math.pi / 2])  # ahead of a robot facing +y
+
+
+def test_driving_keeps_a_scan_for_the_final_map_every_2_m(setup):
+    node, robot, ex, _ = setup
+    assert _spin_until(ex, lambda: node.state == 'moving')
+    explorer = node.explorer
+    assert explorer.keyframes == []
+    robot.pose = [1.0, 0.0, 0.0]  # odometry as the robot drives along the 5 m path
+    assert not _spin_until(ex, lambda: explorer.keyframes, max_s=1.0)
+    robot.pose = [2.1, 0.0, 0.0]
+    assert _spin_until(ex, lambda: explorer.keyframes)
+    kept = explorer.keyframes[0]
+    assert kept.odom_pose[0] == pytest.approx(2.1) and kept.cloud.shape[1] == 2
+    robot.pose = [3.0, 0.0, 0.0]
+    assert not _spin_until(ex, lambda: len(explorer.keyframes) > 1, max_s=1.0)
