@@ -195,10 +195,10 @@ class Explorer:
         self._frontier_points: dict[int, NDArray[np.float64]] = {}
         # each visited node's max-range beam ends (M, 2) in its frame [m] (None: not used)
         self._free_ends: dict[int, NDArray[np.float64] | None] = {}
-        self._global_cache: tuple[tuple[int, int, int, bool], LocalGrid] | None = None
+        self._global_cache: tuple[tuple[int, int, int, bool, int], LocalGrid] | None = None
         # visited nodes' poses (3,) in the root frame after the final refinement (pose_graph)
         self._refined: dict[int, NDArray[np.float64]] | None = None
-        self._refined_keyframes: dict[int, NDArray[np.float64]] | None = None
+        self._refined_keyframes: dict[int, NDArray[np.float64]] | None = None  # and keyframes'
         # each actual edge (transform, covariance) as made on arrival, before any IEKF update
         self._arrival_edges: dict[tuple[int, int], tuple[NDArray, NDArray]] = {}
         # the refinement's keyframes (``track``), keyframe k has the pose-graph id -(k + 1);
