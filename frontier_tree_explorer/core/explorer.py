@@ -255,7 +255,7 @@ class Explorer:
         if self._nearest is not None or self._current is None or self._odom_at_step is None:
             return None
         cloud = np.asarray(obs.cloud, dtype=float).reshape(-1, 2)
-        est = compose(self._robot_in_node, relative(self._odom_at_step, obs.odom_pose))
+        est = self._odometry_estimate(obs)
         corrected = self._localize(cloud, est)
         self._add_keyframe(obs, cloud, corrected)
         if corrected is est or self._plan_points is None:
@@ -264,6 +264,11 @@ class Explorer:
         self._odom_at_step = np.asarray(obs.odom_pose, dtype=float).copy()
         odom_from_node = compose(obs.odom_pose, inverse(corrected))
         return transform_points(odom_from_node, self._plan_points)
+
+    def _odometry_estimate(self, obs: Observation) -> NDArray[np.float64]:
+        """The robot's pose (3,) in the current node's frame: odometry since the last step."""
+        assert self._odom_at_step is not None
+        return compose(self._robot_in_node, relative(self._odom_at_step, obs.odom_pose))
 
     def add_keyframe(self, obs: Observation) -> None:
         """Keep a scan taken on the way between nodes for the final refinement (``_refine``).
@@ -274,7 +279,7 @@ class Explorer:
         if self._nearest is not None or self._current is None or self._odom_at_step is None:
             return
         cloud = np.asarray(obs.cloud, dtype=float).reshape(-1, 2)
-        est = compose(self._robot_in_node, relative(self._odom_at_step, obs.odom_pose))
+        est = self._odometry_estimate(obs)
         self._add_keyframe(obs, cloud, est)
 
     def _add_keyframe(
@@ -502,9 +507,7 @@ class Explorer:
             self._visit_new(root, obs, cloud)
             self._link_first_visit(root, obs.odom_pose)
             return None, self._register_frontiers(root, None)
-        assert self._odom_at_step is not None
-        moved = relative(self._odom_at_step, obs.odom_pose)
-        est = compose(self._robot_in_node, moved)  # robot in the current node's frame
+        est = self._odometry_estimate(obs)
         target = self._target
         if obs.passive:
             target = self._passive_target(est)
