@@ -81,7 +81,11 @@ def match_constraints(
     return; all in the scan's frame) of the visited nodes (and keyframes). A match within
     ``max_correction_m`` / ``max_correction_rad`` of the current relative pose is accepted with a
     matching ratio (eq. 3) of at least ``min_ratio``, or when it is consistent both ways
-    (``_consistent``); the accepted constraints.
+    (``_consistent``); the accepted constraints. Both tests count a point as matched only on a
+    wall face turned the same way (``scan_matching.same_face``): on explore_bench's 0.1 m walls
+    ICP slid one face of a wall onto the other (10-30 cm, up to 5 degrees off) and the matches
+    passed on the points of the two faces; room_with_corner start 2 kept its final map 8.6 cm
+    off the truth (coverage 0.969), 1.4 cm with faces (0.990).
     """
     clouds = {n: _finite_points(c) for n, c in clouds.items()}
     ids = sorted(n for n in poses if n in clouds and len(clouds[n]) >= 10)
@@ -105,6 +109,7 @@ def match_constraints(
                 clouds[i], clouds[j], guess,
                 correspondence_distance=correspondence_distance, voxel_pyramid=voxel_pyramid,
                 both_clouds=True, normals=(normals[i], normals[j]), reference_tree=trees[i],
+                same_face_ratio=True,
             )
         except ScanMatchError:
             continue
@@ -115,7 +120,8 @@ def match_constraints(
         ):
             continue
         if result.matching_ratio < config.min_ratio and not _consistent(
-            (clouds[i], profiles[i], trees[i]), (clouds[j], profiles[j], trees[j]),
+            (clouds[i], profiles[i], trees[i], normals[i]),
+            (clouds[j], profiles[j], trees[j], normals[j]),
             result.transform, config, correspondence_distance,
         ):
             continue
@@ -187,23 +193,25 @@ def _finite_points(cloud: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _consistent(
-    first: tuple[NDArray[np.float64], sm.RangeProfile, cKDTree],
-    second: tuple[NDArray[np.float64], sm.RangeProfile, cKDTree],
+    first: tuple[NDArray[np.float64], sm.RangeProfile, cKDTree, sm.Normals],
+    second: tuple[NDArray[np.float64], sm.RangeProfile, cKDTree, sm.Normals],
     transform: NDArray[np.float64],
     config: RefineConfig,
     distance: float,
 ) -> bool:
     """Whether the match ``transform`` (3,) of ``second`` in ``first`` is consistent both ways.
 
-    Each side is a node's cloud (N, 2), its range profile and its cKDTree. In each direction
-    at least ``min_consistent_points`` points match, and of the matched and seen-through points
+    Each side is a node's cloud (N, 2), its range profile, its cKDTree and its normals
+    (``scan_matching.surface_normals``). In each direction at least ``min_consistent_points``
+    points match on faces turned the same way, and of the matched and seen-through points
     (``scan_matching.consistency_counts``) at least ``min_consistency`` are matched.
     """
-    for (ref, profile, tree), (cur, _, _), pose in (
+    for (ref, profile, tree, ref_normals), (cur, _, _, cur_normals), pose in (
         (first, second, transform), (second, first, inverse(transform)),
     ):
         matched, through = sm.consistency_counts(
-            ref, profile, cur, pose, distance=distance, reference_tree=tree
+            ref, profile, cur, pose, distance=distance, reference_tree=tree,
+            normals=(ref_normals, cur_normals),
         )
         if matched < config.min_consistent_points:
             return False

@@ -239,9 +239,17 @@ def matching_ratio(
     return _ratio(cKDTree(ref), len(ref), cur, correspondence_distance)
 
 
-def _ratio(tree: cKDTree, n_ref: int, moved: FloatArray, distance: float) -> float:
-    dist, _ = tree.query(moved, k=1, distance_upper_bound=distance)
-    c = int(np.count_nonzero(np.isfinite(dist)))
+def _ratio(
+    tree: cKDTree, n_ref: int, moved: FloatArray, distance: float,
+    faces: tuple[Normals, Normals, FloatArray] | None = None,
+) -> float:
+    """Eq. 3 with the reference's ``tree``; ``faces`` = (reference normals, current normals,
+    transform): count only the pairs on faces turned the same way (``same_face``)."""
+    dist, index = tree.query(moved, k=1, distance_upper_bound=distance)
+    hit = np.isfinite(dist)
+    if faces is not None:
+        hit[hit] = same_face(faces[0], index[hit], faces[1], np.flatnonzero(hit), faces[2])
+    c = int(np.count_nonzero(hit))
     return min(1.0, c / min(n_ref, len(moved)))  # eq. 3
 
 
@@ -485,6 +493,7 @@ def refine_pose(
     both_clouds: bool = False,
     normals: tuple[Normals, Normals] | None = None,
     reference_tree: cKDTree | None = None,
+    same_face_ratio: bool = False,
 ) -> MatchResult:
     """ICP of ``current`` on ``reference`` from ``initial_guess`` only: localization, not search.
 
@@ -494,7 +503,9 @@ def refine_pose(
     at its frame's origin, and ICP uses only the wall faces both scanners face
     (``visible_to_both``, with the two clouds' ``normals`` when given); the matching ratio still
     counts all points (eq. 3). ``reference_tree``: the reference's cKDTree if already built
-    (``tree_of``). Raises ``ScanMatchError`` for fewer than 10 points.
+    (``tree_of``). ``same_face_ratio`` (both clouds seen from their frames' origins): the ratio
+    counts only the points matched on a wall face turned the same way (``same_face``), not a
+    thin wall's other face. Raises ``ScanMatchError`` for fewer than 10 points.
     """
     ref, cur = _finite_clouds(reference, current)
     guess = np.asarray(initial_guess, dtype=float).reshape(3)
@@ -505,9 +516,15 @@ def refine_pose(
     pose = pyramid.align(pyramid.sources(cur_icp), guess, slice(0, None))
     tree = tree_of(ref, reference_tree)
     moved = transform_points(pose, cur)
+    faces = None
+    if same_face_ratio:
+        ref_normals, cur_normals = (
+            (surface_normals(ref), surface_normals(cur)) if normals is None else normals
+        )
+        faces = (_normals_of(ref, ref_normals), _normals_of(cur, cur_normals), pose)
     return MatchResult(
         transform=pose,
-        matching_ratio=_ratio(tree, len(ref), moved, correspondence_distance),
+        matching_ratio=_ratio(tree, len(ref), moved, correspondence_distance, faces),
         bhattacharyya_distance=float('nan'),
         rotation_guess=float(guess[2]),
         candidates_tried=1,
@@ -634,6 +651,30 @@ def overlap(
     return np.isfinite(dist)
 
 
+def same_face(
+    reference_normals: Normals,
+    reference_index: NDArray[np.int64],
+    current_normals: Normals,
+    current_index: NDArray[np.int64],
+    transform: ArrayLike,
+) -> NDArray[np.bool_]:
+    """Mask (K,) of the K point pairs whose wall faces turn the same way (or lack a normal).
+
+    Pair k is reference point ``reference_index[k]`` and current point ``current_index[k]``;
+    ``transform`` (3,) turns the current normals into the reference frame. Each normal points
+    to its own scanner, so the two faces of a thin wall have opposite normals: within 0.1 m of
+    each other on a 0.1 m wall, they would count as the same wall when only the distance is
+    checked, and a match sliding one face onto the other would look consistent.
+    """
+    ref_vectors, ref_defined = reference_normals
+    cur_vectors, cur_defined = current_normals
+    angle = float(np.asarray(transform, dtype=float).reshape(3)[2])
+    c, s = np.cos(angle), np.sin(angle)
+    turned = cur_vectors[current_index] @ np.array([[c, s], [-s, c]])  # R(angle) applied
+    aligned = np.einsum('ki,ki->k', ref_vectors[reference_index], turned) > 0.0
+    return aligned | ~ref_defined[reference_index] | ~cur_defined[current_index]
+
+
 def tree_of(points: ArrayLike, tree: cKDTree | None = None) -> cKDTree:
     """The cKDTree of ``(N, 2)`` points: ``tree`` when given (it must hold N points), else built.
 
@@ -701,6 +742,7 @@ def consistency_counts(
     distance: float,
     tolerance: float = 0.1,
     reference_tree: cKDTree | None = None,
+    normals: tuple[Normals, Normals] | None = None,
 ) -> tuple[int, int]:
     """``(matched, seen_through)``: how a match's ``current`` points sit in the reference scan.
 
@@ -712,11 +754,17 @@ def consistency_counts(
     (behind its walls, beyond its range) count as neither: a scan through a door shares few
     points with the room behind it, and none of them contradicts it. Eq. 3 divides by all the
     points, which rejects such a correct match. ``reference_tree``: the reference's cKDTree if
-    already built (``tree_of``).
+    already built (``tree_of``). ``normals``: the reference's and the current cloud's
+    ``surface_normals``; with them a point matches only a reference point on a wall face
+    turned the same way (``same_face``).
     """
     moved = transform_points(transform, np.asarray(current, dtype=float).reshape(-1, 2))
-    dist, _ = tree_of(reference, reference_tree).query(moved, distance_upper_bound=distance)
+    dist, index = tree_of(reference, reference_tree).query(moved, distance_upper_bound=distance)
     matched = np.isfinite(dist)
+    if normals is not None:
+        matched[matched] = same_face(
+            normals[0], index[matched], normals[1], np.flatnonzero(matched), transform
+        )
     seen_range = profile.ranges[_bearing_bins(moved)]
     with np.errstate(invalid='ignore'):  # NaN: the reference saw nothing in that bin
         through = ~matched & (seen_range > np.hypot(moved[:, 0], moved[:, 1]) + tolerance)

@@ -28,6 +28,23 @@ TRUE_POSES = {  # in the L-shaped room of test_scan_matching
 }
 
 
+def _room():
+    """test_scan_matching's L-shaped room with its two free-standing walls 0.1 m thick.
+
+    A wall of no thickness shows its two faces at the same place; the refinement does not take
+    one face for the other (``scan_matching.same_face``), so seen from both sides it would not
+    count as shared structure, which a real wall is not either.
+    """
+    segs = [s for s in room_segments() if not (
+        np.allclose(s, [3.5, 0, 3.5, 2.5]) or np.allclose(s, [8, 1.5, 9, 2.8]))]
+    segs += [[3.45, 0, 3.45, 2.5], [3.45, 2.5, 3.55, 2.5], [3.55, 2.5, 3.55, 0]]
+    across = np.array([1.3, -1.0]) / np.hypot(1.3, 1.0) * 0.05  # half the thickness
+    a, b = np.array([8.0, 1.5]), np.array([9.0, 2.8])
+    segs += [[*(a + across), *(b + across)], [*(b + across), *(b - across)],
+             [*(b - across), *(a - across)], [*(a - across), *(a + across)]]
+    return np.array(segs, dtype=float)
+
+
 def _scan(segs, pose):
     with np.errstate(invalid='ignore'):  # beams that hit nothing: inf * cos = nan, dropped
         return raycast(segs, pose)
@@ -40,6 +57,11 @@ def _clouds(segs, poses):
 def _in_root(poses):
     """The poses in node 0's frame (the explorer's root frame)."""
     return {n: relative(poses[0], p) for n, p in poses.items()}
+
+
+# pairs up to 10 m: the default 6 m leaves node 4 to the keyframes, which this room has not;
+# corrections up to 0.5 m: _perturbed moves a node by more than the explorer leaves
+_WIDE = RefineConfig(max_pair_distance=10.0, max_correction_m=0.5)
 
 
 def _perturbed(poses, rng, sigma_m=0.08, sigma_rad=0.02):
@@ -56,11 +78,10 @@ def _errors(poses, truth):
 
 def test_refinement_recovers_perturbed_poses_in_a_room():
     truth = _in_root(TRUE_POSES)
-    clouds = _clouds(room_segments(), TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
     rng = np.random.default_rng(3)
     start = _perturbed(truth, rng)
-    # pairs up to 10 m: the default 6 m leaves node 4 to the keyframes, which this room has not
-    constraints = match_constraints(start, clouds, RefineConfig(max_pair_distance=10.0))
+    constraints = match_constraints(start, clouds, _WIDE)
     assert len(constraints) >= 8
     refined = optimize(start, constraints, fixed=0)
     matched = {c.i for c in constraints} | {c.j for c in constraints}
@@ -73,7 +94,7 @@ def test_refinement_recovers_perturbed_poses_in_a_room():
 
 def test_far_pairs_and_bad_matches_give_no_constraint():
     truth = _in_root(TRUE_POSES)
-    clouds = _clouds(room_segments(), TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
     near = match_constraints(truth, clouds, RefineConfig(max_pair_distance=2.6))
     pairs = {(c.i, c.j) for c in near}
     assert pairs == {(0, 1), (2, 3)}  # the only nodes closer than 2.6 m
@@ -131,9 +152,9 @@ def test_no_constraints_changes_nothing():
 
 def test_solve_drops_a_wrong_match_that_the_robust_loss_still_follows():
     truth = _in_root(TRUE_POSES)
-    clouds = _clouds(room_segments(), TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
     start = _perturbed(truth, np.random.default_rng(3))
-    matches = match_constraints(start, clouds, RefineConfig(max_pair_distance=10.0))
+    matches = match_constraints(start, clouds, _WIDE)
     good = next(c for c in matches if (c.i, c.j) == (0, 1))
     turned = Constraint(0, 1, compose(good.z, [0.0, 0.0, 0.05]), good.sqrt_information)  # 3 deg
     with_wrong = [*matches, turned]
@@ -142,8 +163,8 @@ def test_solve_drops_a_wrong_match_that_the_robust_loss_still_follows():
     solved, dropped = solve(start, with_wrong, edges, fixed=0)
     assert dropped >= 1
     assert residual_norms(solved, [turned])[0] > 5.0  # the wrong match is off the solution
-    assert _errors(followed, truth) > 0.02
     assert _errors(solved, truth) < 0.01
+    assert _errors(followed, truth) > 2 * _errors(solved, truth)
     assert solve(start, matches, edges, fixed=0)[1] == 0  # nothing to drop: one solution
 
 

@@ -398,6 +398,27 @@ def test_consistency_counts_tell_walls_in_free_space_from_walls_the_scanner_coul
         assert through > matched
 
 
+def test_counts_and_ratio_with_faces_do_not_match_a_thin_wall_face_to_the_other():
+    # a 0.08 m wall: its two faces lie within the 0.1 m correspondence distance
+    segs = np.array([[0, 0, 10, 0], [10, 0, 10, 6], [10, 6, 0, 6], [0, 6, 0, 0],
+                     [4.96, 0, 4.96, 4], [4.96, 4, 5.04, 4], [5.04, 4, 5.04, 0]], dtype=float)
+    left, right = np.array([3.0, 2.0, 0.0]), np.array([7.0, 2.0, 2.5])
+    a, b = raycast(segs, left, beams=1440), raycast(segs, right, beams=1440)
+    truth = relative(left, right)
+    profile = RangeProfile.of(a)
+    on_wall = np.abs(transform_points(right, b)[:, 0] - 5.04) < 0.01
+    plain, _ = consistency_counts(a, profile, b, truth, distance=0.1)
+    faces, _ = consistency_counts(a, profile, b, truth, distance=0.1,
+                                  normals=(surface_normals(a), surface_normals(b)))
+    assert on_wall.sum() > 100
+    assert plain - faces == pytest.approx(on_wall.sum(), abs=10)  # the far face: no match now
+    assert faces > 100  # the room's outer walls both scanners see still match
+    fine = {'both_clouds': True, 'voxel_pyramid': (0.05,)}  # ICP stays within 2 cm of the truth
+    plain_ratio = refine_pose(a, b, truth, **fine).matching_ratio
+    face_ratio = refine_pose(a, b, truth, same_face_ratio=True, **fine).matching_ratio
+    assert plain_ratio - face_ratio == pytest.approx(on_wall.sum() / min(len(a), len(b)), abs=0.02)
+
+
 def test_normals_computed_once_give_the_same_faces_and_must_fit_the_cloud():
     cloud = raycast(room_segments(), np.array([2.0, 2.0, 0.3]))
     normals = surface_normals(cloud)
