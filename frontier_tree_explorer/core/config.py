@@ -106,7 +106,9 @@ class RefineConfig:
     min_consistency: float = 0.9  # ... this share of matched / (matched + seen through)
     max_correction_m: float = 0.3  # ... within this of the current relative pose [m]
     max_correction_rad: float = 0.1  # ... and this in heading [rad]
-    # keyframes: the scans taken while tracking between nodes (every 2 m), with odometry between
+    # keyframes: scans kept between nodes, with odometry between them (the headless runner
+    # localizes at each; the ROS node and the bag replay keep them at the odometry estimate)
+    keyframe_spacing: float = 2.0  # keep one every this much driving [m]
     keyframe_node_matches: int = 4  # match each with this many nearest nodes (0: no keyframes)
     keyframe_matches: int = 2  # ... and with this many nearest other keyframes
     keyframe_radius: float = 6.0  # ... within this distance [m]
@@ -315,7 +317,8 @@ def validate(cfg: ExplorerConfig) -> None:
         'loop_closing.max_translation_correction', 'loop_closing.max_rotation_correction',
         'loop_closing.max_tracking_translation', 'loop_closing.max_tracking_rotation',
         'known.entropy_limit', 'refine.max_pair_distance', 'refine.max_correction_m',
-        'refine.max_correction_rad', 'refine.keyframe_radius', 'explore.potential_scale',
+        'refine.max_correction_rad', 'refine.keyframe_radius', 'refine.keyframe_spacing',
+        'explore.potential_scale',
         'sim.scanner_fov_deg', 'sim.scanner_max_range', 'sim.dt', 'sim.scan_rate',
         'node.sensor_timeout', 'node.collision_distance', 'node.goal_tolerance',
         'node.status_period',

@@ -463,10 +463,14 @@ class Explorer:
             everything, matches, pose_graph.edge_constraints(edges | odometry), self.tree.root,
         )
         self._refined = {n: refined[n] for n in nodes}
-        self._refined_keyframes = {k: refined[k] for k in keyframes}
+        # a keyframe no match placed is drawn nowhere: odometry alone (the ROS node keeps them
+        # untracked) could put its walls into the map a metre off
+        matched = {n for c in matches for n in (c.i, c.j)}
+        self._refined_keyframes = {k: refined[k] for k in keyframes if k in matched}
         LOG.info('final map refined over %d matches (%d dropped as outliers) of %d nodes and %d '
-                 'keyframes, %d edges and %d odometry links', len(matches), dropped, len(nodes),
-                 len(keyframes), len(edges), len(odometry))
+                 'keyframes (%d of them matched), %d edges and %d odometry links', len(matches),
+                 dropped, len(nodes), len(keyframes), len(self._refined_keyframes), len(edges),
+                 len(odometry))
 
     def map_to_odom(self) -> NDArray[np.float64]:
         """Return the pose (3,) of the root (map) frame in the odometry frame."""

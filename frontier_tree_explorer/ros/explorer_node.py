@@ -98,7 +98,6 @@ ZERO_HOLD = 1.0  # zero velocity is repeated this long after a stop (then the no
 GUARD_RADIUS_FACTOR = 0.75  # the guard's body disc: this times robot.radius (~P3-DX half width)
 ODOM_HISTORY = 1000  # odometry poses kept for scan merging
 TRAJECTORY_STEP = 0.1  # the travelled path is recorded every this many metres [m]
-KEYFRAME_EVERY = 2.0  # while driving, a scan is kept for the final map this often [m]
 WARN_PERIOD = 5.0  # throttle of repeated warnings [s]
 
 DRIVING = ('moving', 'blocked')
@@ -472,10 +471,12 @@ class ExplorerNode(Node):
         self._keep_keyframe(fresh)
 
     def _keep_keyframe(self, fresh: list[str]) -> None:
-        """Every ``KEYFRAME_EVERY`` of driving, hand the explorer a scan for the final map."""
+        """Every ``refine.keyframe_spacing`` of driving, hand the explorer a scan for the final
+        map."""
         if self._keyframe_from is None or self._pose is None:
             return
-        if np.hypot(*(self._pose[:2] - self._keyframe_from[:2])) < KEYFRAME_EVERY:
+        if (np.hypot(*(self._pose[:2] - self._keyframe_from[:2]))
+                < self.config.refine.keyframe_spacing):
             return
         self._keyframe_from = self._pose.copy()
         try:

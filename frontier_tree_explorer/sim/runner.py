@@ -41,8 +41,6 @@ FALSE_LOOP_TRANSLATION = 0.3
 FALSE_LOOP_ROTATION = np.deg2rad(5.0)
 # Longest time the robot may take to follow one path before it counts as blocked [s].
 MAX_LEG_TIME = 600.0
-# While following a path the robot localizes (``Explorer.track``) every this far [m].
-TRACK_EVERY = 2.0
 
 SUMMARY_KEYS = (
     'completed', 'strategy', 'travel_distance_cells', 'travel_distance_m', 'movements', 'nodes',
@@ -180,6 +178,8 @@ def _follow_with_tracking(
 ) -> bool:
     """Drive ``path`` (odometry frame) piece by piece, localizing between pieces.
 
+    Each piece is ``refine.keyframe_spacing`` long; each localization keeps a keyframe.
+
     ``Explorer.track`` returns the whole plan re-expressed in the odometry frame; the robot goes
     on from the waypoint it has reached (``done`` counts them), so every piece moves it forward.
     The true pose of each keyframe ``track`` keeps goes into ``keyframe_truth``.
@@ -187,7 +187,7 @@ def _follow_with_tracking(
     current = path
     done = 0
     while True:
-        piece, rest = split_path(current[done:], TRACK_EVERY)
+        piece, rest = split_path(current[done:], config.refine.keyframe_spacing)
         follow = sim.follow_path(piece, max_time=MAX_LEG_TIME)
         true_path.append(sim.true_pose[:2].copy())
         if follow.blocked or not follow.reached:

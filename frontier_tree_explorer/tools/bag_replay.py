@@ -424,6 +424,7 @@ def replay(
         'unpaired_scans': frames.unpaired,
         'out_of_order_odometry': frames.dropped_odometry,
         'steps': state.steps,
+        'keyframes': state.keyframes,
         'nodes': int(stats.get('nodes', len(explorer.tree.nodes))),
         'active_nodes': int(stats.get('active_nodes', 0)),
         'accidental_loop_closings': int(stats.get('accidental_loop_closings', 0)),
@@ -469,6 +470,8 @@ class _ReplayState:
         self._t0: float | None = None
         self._last_odom: NDArray[np.float64] | None = None
         self._last_step_odom: NDArray[np.float64] | None = None
+        self._keyframe_odom: NDArray[np.float64] | None = None  # of the last step or keyframe
+        self.keyframes = 0
 
     def corrected(self, odom_pose: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return the robot pose in the map (root node) frame: ``(-)map_to_odom (+) odom``."""
@@ -514,9 +517,48 @@ class _ReplayState:
         self._last_odom = odom
         if self._wants_step(self.corrected(odom), odom):
             self._step(scans, odometry, t, odom)
+        elif self._wants_keyframe(odom):
+            self._keyframe(scans, odometry, t, odom)
         pose = self.corrected(odom)
         self.path_xy.append(pose[:2])
         self.traj.write(tum_line(t, pose))
+
+    def _wants_keyframe(self, odom: NDArray[np.float64]) -> bool:
+        """Whether the robot drove ``refine.keyframe_spacing`` since the last step or keyframe."""
+        return self._keyframe_odom is not None and bool(
+            np.hypot(*(odom[:2] - self._keyframe_odom[:2])) >= self.cfg.refine.keyframe_spacing
+        )
+
+    def _observation(
+        self, scans: list[ScanData], odometry: PoseInterpolator, t: float,
+        odom: NDArray[np.float64],
+    ) -> Observation | None:
+        """The frame's scans merged into one cloud at the robot (None, counted, if unusable)."""
+        mounts = self.mounts[: len(scans)] if len(scans) == len(self.mounts) else self.mounts[:1]
+        try:
+            cloud = merge_scans(scans, mounts, odometry, t, max_range=self.cfg.scan.max_range)
+        except ScanError:
+            self.skipped += 1
+            return None
+        if cloud.points.shape[0] < 3:
+            self.skipped += 1
+            return None
+        return Observation(
+            cloud=cloud.points, free_endpoints=cloud.free_endpoints, odom_pose=odom, stamp=t,
+            passive=True,
+        )
+
+    def _keyframe(
+        self, scans: list[ScanData], odometry: PoseInterpolator, t: float,
+        odom: NDArray[np.float64],
+    ) -> None:
+        """Hand the explorer the frame's scan for the final map (``Explorer.add_keyframe``)."""
+        obs = self._observation(scans, odometry, t, odom)
+        if obs is None:
+            return
+        self.explorer.add_keyframe(obs)
+        self.keyframes += 1
+        self._keyframe_odom = odom
 
     def _step(
         self,
@@ -525,26 +567,13 @@ class _ReplayState:
         t: float,
         odom: NDArray[np.float64],
     ) -> None:
-        mounts = self.mounts[: len(scans)] if len(scans) == len(self.mounts) else self.mounts[:1]
-        try:
-            cloud = merge_scans(scans, mounts, odometry, t, max_range=self.cfg.scan.max_range)
-        except ScanError:
-            self.skipped += 1
+        obs = self._observation(scans, odometry, t, odom)
+        if obs is None:
             return
-        if cloud.points.shape[0] < 3:
-            self.skipped += 1
-            return
-        decision = self.explorer.step(
-            Observation(
-                cloud=cloud.points,
-                free_endpoints=cloud.free_endpoints,
-                odom_pose=odom,
-                stamp=t,
-                passive=True,
-            )
-        )
+        decision = self.explorer.step(obs)
         self.steps += 1
         self._last_step_odom = odom
+        self._keyframe_odom = odom
         self.dec.write(json.dumps(decision_record(self.steps, t, decision)) + '\n')
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import Explorer, Observation, constrained_correction
-from frontier_tree_explorer.core.geometry import transform_points
+from frontier_tree_explorer.core.geometry import inverse, transform_points
 
 
 def _room_cloud(width: float = 6.0, height: float = 4.0, step: float = 0.02) -> np.ndarray:
@@ -216,6 +216,30 @@ def test_tracking_scans_are_kept_as_keyframes_linked_by_odometry() -> None:
     off.step(Observation(room, free_ends, np.zeros(3)))
     off.track(Observation(room, free_ends, moved))
     assert off._keyframes == [] and off._odometry_links == []
+
+
+def test_a_keyframe_that_no_match_places_is_left_out_of_the_final_map() -> None:
+    room, free_ends = _open_room()
+    explorer = Explorer(ExplorerConfig())
+    explorer.step(Observation(room, free_ends, np.zeros(3)))
+    for x in (0.5, 1.0):  # the second is matched with the node (the first is linked to it)
+        seen_from = np.array([x, 0.0, 0.0])
+        explorer.add_keyframe(Observation(transform_points(inverse(seen_from), room), free_ends,
+                                          seen_from))
+    # odometry says 0.5 m further on, but the robot had turned by 0.6 rad: no match within
+    # refine.max_correction_rad of that estimate
+    taken = np.array([1.5, 0.0, 0.6])
+    explorer.add_keyframe(
+        Observation(transform_points(inverse(taken), room), free_ends, np.array([1.5, 0.0, 0.0]))
+    )
+    explorer.finish_map()
+    assert explorer.keyframe_count == 3
+    assert -2 in explorer._refined_keyframes and -3 not in explorer._refined_keyframes
+    drawn = explorer.render_map().states()
+    placed = {0: np.zeros(3)} | explorer._refined_keyframes
+    assert np.array_equal(drawn, explorer.render_map(poses=placed).states())
+    wrong_too = placed | {-3: np.array([1.5, 0.0, 0.0])}
+    assert not np.array_equal(drawn, explorer.render_map(poses=wrong_too).states())
 
 
 def test_add_keyframe_places_the_scan_at_the_odometry_estimate() -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.errors import BagError
 from frontier_tree_explorer.core.geometry import relative
 from frontier_tree_explorer.core.scan import ScanData
@@ -301,3 +302,15 @@ def test_replay_of_converted_fr079(tmp_path: Path) -> None:
         if bags.seconds_to_ns(row[0]) in ref
     ]
     assert len(err) == 250 and np.median(err) < 0.5
+
+
+def test_replay_keeps_a_scan_for_the_final_map_every_keyframe_spacing(tmp_path: Path) -> None:
+    path = _line_bag(tmp_path / 'bag', n=24)  # 11.5 m straight, a scan every 0.5 m
+    mount = [[0.0, 0.0, 0.0]]
+    kept = bag_replay.replay(path, tmp_path / 'a', mounts=mount, node_spacing=5.0, plot=False)
+    spaced = ExplorerConfig().replace(refine__keyframe_spacing=100.0)
+    none = bag_replay.replay(path, tmp_path / 'b', mounts=mount, node_spacing=5.0, plot=False,
+                             config=spaced)
+    assert none['keyframes'] == 0 and none['steps'] == kept['steps']
+    # between steps (every 5 m or at a frontier node on the way) one every 2 m of driving
+    assert 1 <= kept['keyframes'] <= int(11.5 // 2.0)
