@@ -242,10 +242,12 @@ def matching_ratio(
 def _ratio(
     tree: cKDTree, n_ref: int, moved: FloatArray, distance: float,
     faces: tuple[Normals, Normals, FloatArray] | None = None,
+    nearest: tuple[FloatArray, NDArray[np.int64]] | None = None,
 ) -> float:
     """Eq. 3 with the reference's ``tree``; ``faces`` = (reference normals, current normals,
-    transform): count only the pairs on faces turned the same way (``same_face``)."""
-    dist, index = tree.query(moved, k=1, distance_upper_bound=distance)
+    transform): count only the pairs on faces turned the same way (``same_face``). ``nearest``:
+    the tree's answer for ``moved`` within ``distance`` if already asked (``_rmse`` shares it)."""
+    dist, index = nearest or tree.query(moved, k=1, distance_upper_bound=distance)
     hit = np.isfinite(dist)
     if faces is not None:
         hit[hit] = same_face(faces[0], index[hit], faces[1], np.flatnonzero(hit), faces[2])
@@ -372,8 +374,11 @@ class _Pyramid:
         return pose
 
 
-def _rmse(reference_tree: cKDTree, moved: FloatArray, distance: float) -> float:
-    dist, _ = reference_tree.query(moved, k=1, distance_upper_bound=distance)
+def _rmse(
+    reference_tree: cKDTree, moved: FloatArray, distance: float,
+    nearest: tuple[FloatArray, NDArray[np.int64]] | None = None,
+) -> float:
+    dist, _ = nearest or reference_tree.query(moved, k=1, distance_upper_bound=distance)
     good = np.isfinite(dist)
     return float(np.sqrt(np.mean(dist[good] ** 2))) if np.any(good) else math.nan
 
@@ -522,13 +527,14 @@ def refine_pose(
             (surface_normals(ref), surface_normals(cur)) if normals is None else normals
         )
         faces = (_normals_of(ref, ref_normals), _normals_of(cur, cur_normals), pose)
+    nearest = tree.query(moved, k=1, distance_upper_bound=correspondence_distance)
     return MatchResult(
         transform=pose,
-        matching_ratio=_ratio(tree, len(ref), moved, correspondence_distance, faces),
+        matching_ratio=_ratio(tree, len(ref), moved, correspondence_distance, faces, nearest),
         bhattacharyya_distance=float('nan'),
         rotation_guess=float(guess[2]),
         candidates_tried=1,
-        rmse=_rmse(tree, moved, correspondence_distance),
+        rmse=_rmse(tree, moved, correspondence_distance, nearest),
     )
 
 
