@@ -493,6 +493,7 @@ class Explorer:
             'induced_failures': self.induced_failures,
             'local_maps': tree_stats.get('local_maps', len(self.tree.maps)),
             'unreachable_targets': self.unreachable_targets,
+            'keyframes': self.keyframe_count,
             'steps': self.steps,
             'complete': self.complete,
         }

@@ -19,7 +19,8 @@ Outputs:
     ``error``;
   - ``complete`` (bool): exploration is complete (nothing left to visit);
   - ``nodes``, ``active_nodes`` (visited), ``unexplored_nodes``, ``accidental_loop_closings``,
-    ``induced_loop_closings``, ``local_maps``, ``unreachable_targets``, ``steps``;
+    ``induced_loop_closings``, ``local_maps``, ``unreachable_targets``, ``steps``,
+    ``keyframes`` (scans kept for the final map's refinement, ``refine.keyframe_spacing``);
   - ``target_node`` (int or null) and ``reason`` (the strategy's reason of the last decision);
   - ``coverage_estimate``: ``known_free_area_m2`` (area of the merged map's free cells [m^2]) and
     ``known_fraction`` (share of the cells of the merged map's bounding box that are known, free
@@ -574,6 +575,7 @@ class ExplorerNode(Node):
             'local_maps': int(stats.get('local_maps', 0)),
             'unreachable_targets': int(stats.get('unreachable_targets', 0)),
             'steps': int(stats.get('steps', 0)),
+            'keyframes': int(stats.get('keyframes', 0)),
             'target_node': None if d is None else d.target_node,
             'reason': None if d is None else d.reason,
             'coverage_estimate': coverage_estimate(self.last_grid, self.config),

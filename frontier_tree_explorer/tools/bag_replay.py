@@ -424,7 +424,7 @@ def replay(
         'unpaired_scans': frames.unpaired,
         'out_of_order_odometry': frames.dropped_odometry,
         'steps': state.steps,
-        'keyframes': state.keyframes,
+        'keyframes': int(stats.get('keyframes', 0)),
         'nodes': int(stats.get('nodes', len(explorer.tree.nodes))),
         'active_nodes': int(stats.get('active_nodes', 0)),
         'accidental_loop_closings': int(stats.get('accidental_loop_closings', 0)),
@@ -471,7 +471,6 @@ class _ReplayState:
         self._last_odom: NDArray[np.float64] | None = None
         self._last_step_odom: NDArray[np.float64] | None = None
         self._keyframe_odom: NDArray[np.float64] | None = None  # of the last step or keyframe
-        self.keyframes = 0
 
     def corrected(self, odom_pose: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return the robot pose in the map (root node) frame: ``(-)map_to_odom (+) odom``."""
@@ -557,7 +556,6 @@ class _ReplayState:
         if obs is None:
             return
         self.explorer.add_keyframe(obs)
-        self.keyframes += 1
         self._keyframe_odom = odom
 
     def _step(

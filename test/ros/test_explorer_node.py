@@ -70,7 +70,8 @@ class StandInExplorer:
         return {0: np.zeros(3), 1: np.array([5.0, 0.0, 0.0])}
 
     def stats(self):
-        return {'nodes': 2, 'active_nodes': 1, 'steps': self.steps}
+        return {'nodes': 2, 'active_nodes': 1, 'steps': self.steps,
+                'keyframes': len(self.keyframes)}
 
 
 def _scan_msg(stamp, ranges):
@@ -283,3 +284,4 @@ def test_driving_keeps_a_scan_for_the_final_map_every_2_m(setup):
     assert kept.odom_pose[0] == pytest.approx(2.1) and kept.cloud.shape[1] == 2
     robot.pose = [3.0, 0.0, 0.0]
     assert not _spin_until(ex, lambda: len(explorer.keyframes) > 1, max_s=1.0)
+    assert node.status()['keyframes'] == 1
