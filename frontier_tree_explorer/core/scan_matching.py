@@ -29,7 +29,12 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core.errors import ScanMatchError
-from frontier_tree_explorer.core.geometry import inverse, transform_points, wrap_angle
+from frontier_tree_explorer.core.geometry import (
+    inverse,
+    rotation_matrix,
+    transform_points,
+    wrap_angle,
+)
 
 HISTOGRAM_BINS = 180
 MIN_POINTS = 10
@@ -675,8 +680,7 @@ def same_face(
     ref_vectors, ref_defined = reference_normals
     cur_vectors, cur_defined = current_normals
     angle = float(np.asarray(transform, dtype=float).reshape(3)[2])
-    c, s = np.cos(angle), np.sin(angle)
-    turned = cur_vectors[current_index] @ np.array([[c, s], [-s, c]])  # R(angle) applied
+    turned = cur_vectors[current_index] @ rotation_matrix(angle).T
     aligned = np.einsum('ki,ki->k', ref_vectors[reference_index], turned) > 0.0
     return aligned | ~ref_defined[reference_index] | ~cur_defined[current_index]
 
