@@ -424,7 +424,8 @@ class Explorer:
         nodes and keyframes (``pose_graph.keyframe_pairs``); the tree's actual edges as made on
         arrival and the keyframes' odometry links join them. On the hall (start 3) the nodes
         alone left the final map 9 cm (median) off the truth, the matches between nodes 8-10 m
-        apart holding whole wings in place; with keyframes, 4 cm.
+        apart holding whole wings in place; with keyframes, 4 cm. ``refine.rounds`` times: the
+        pairs matched again from the last round's poses, solved again from the IEKF's.
         """
         cfg = self.config
         if not cfg.refine.enabled or self.tree.root is None:
@@ -446,11 +447,6 @@ class Explorer:
         pairs = pose_graph.close_pairs(nodes, cfg.refine.max_pair_distance)
         pairs += pose_graph.keyframe_pairs(nodes, keyframes, linked, cfg.refine)
         everything = nodes | keyframes
-        matches = pose_graph.match_constraints(
-            everything, clouds, cfg.refine, free_endpoints=free_ends,
-            correspondence_distance=cfg.loop_closing.correspondence_distance,
-            voxel_pyramid=cfg.loop_closing.voxel_pyramid, pairs=pairs,
-        )
         edges = {
             (a, b): e for (a, b), e in self._arrival_edges.items() if a in nodes and b in nodes
         }
@@ -459,9 +455,19 @@ class Explorer:
                                         cfg.odometry_noise))
             for a, b, z in links
         }
-        refined, dropped = pose_graph.solve(
-            everything, matches, pose_graph.edge_constraints(edges | odometry), self.tree.root,
-        )
+        refined = everything
+        for _ in range(cfg.refine.rounds):
+            # each round's ICP starts from the last round's poses: from the IEKF's, ICP stopped
+            # a degree short on pairs whose guess was 1-2 degrees off (hall start 0, nodes 0-4)
+            matches = pose_graph.match_constraints(
+                refined, clouds, cfg.refine, free_endpoints=free_ends,
+                correspondence_distance=cfg.loop_closing.correspondence_distance,
+                voxel_pyramid=cfg.loop_closing.voxel_pyramid, pairs=pairs,
+            )
+            refined, dropped = pose_graph.solve(
+                everything, matches, pose_graph.edge_constraints(edges | odometry),
+                self.tree.root,
+            )
         self._refined = {n: refined[n] for n in nodes}
         # a keyframe no match placed is drawn nowhere: odometry alone (the ROS node keeps them
         # untracked) could put its walls into the map a metre off
