@@ -242,6 +242,39 @@ def test_a_keyframe_that_no_match_places_is_left_out_of_the_final_map() -> None:
     assert not np.array_equal(drawn, explorer.render_map(poses=wrong_too).states())
 
 
+def test_each_refinement_round_matches_from_the_last_rounds_poses(monkeypatch) -> None:
+    from frontier_tree_explorer.core import pose_graph
+
+    room, free_ends = _open_room()
+    calls, solved = [], []
+    match, solve = pose_graph.match_constraints, pose_graph.solve
+
+    def recording_match(poses, *args, **kwargs):
+        calls.append({n: np.array(p) for n, p in poses.items()})
+        return match(poses, *args, **kwargs)
+
+    def recording_solve(*args, **kwargs):
+        out = solve(*args, **kwargs)
+        solved.append(out[0])
+        return out
+
+    monkeypatch.setattr(pose_graph, 'match_constraints', recording_match)
+    monkeypatch.setattr(pose_graph, 'solve', recording_solve)
+    for rounds in (1, 3):
+        calls.clear()
+        solved.clear()
+        explorer = Explorer(ExplorerConfig().replace(refine__rounds=rounds))
+        explorer.step(Observation(room, free_ends, np.zeros(3)))
+        for x in (0.5, 1.0, 1.5):  # odometry 2 cm short of where each scan was taken
+            explorer.add_keyframe(Observation(
+                transform_points([-x - 0.02, 0.0, 0.0], room), free_ends, np.array([x, 0, 0])))
+        explorer.finish_map()
+        assert len(calls) == len(solved) == rounds
+        for before, after in zip(solved, calls[1:], strict=False):
+            assert all(np.array_equal(before[n], after[n]) for n in after)
+    assert calls[1][-3][0] == pytest.approx(1.52, abs=0.01)  # the first round found the 2 cm
+
+
 def test_add_keyframe_places_the_scan_at_the_odometry_estimate() -> None:
     room, free_ends = _open_room()
     explorer = Explorer(ExplorerConfig())
