@@ -455,6 +455,7 @@ class Explorer:
                                         cfg.odometry_noise))
             for a, b, z in links
         }
+        tree_edges = pose_graph.edge_constraints(edges | odometry)
         refined = everything
         for _ in range(cfg.refine.rounds):
             # each round's ICP starts from the last round's poses: from the IEKF's, ICP stopped
@@ -464,10 +465,7 @@ class Explorer:
                 correspondence_distance=cfg.loop_closing.correspondence_distance,
                 voxel_pyramid=cfg.loop_closing.voxel_pyramid, pairs=pairs,
             )
-            refined, dropped = pose_graph.solve(
-                everything, matches, pose_graph.edge_constraints(edges | odometry),
-                self.tree.root,
-            )
+            refined, dropped = pose_graph.solve(everything, matches, tree_edges, self.tree.root)
         self._refined = {n: refined[n] for n in nodes}
         # a keyframe no match placed is drawn nowhere: odometry alone (the ROS node keeps them
         # untracked) could put its walls into the map a metre off
