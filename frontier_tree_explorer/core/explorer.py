@@ -456,12 +456,13 @@ class Explorer:
             for a, b, z in links
         }
         tree_edges = pose_graph.edge_constraints(edges | odometry)
+        scans = pose_graph.ScanSet(clouds, free_ends)
         refined = everything
         for _ in range(cfg.refine.rounds):
             # each round's ICP starts from the last round's poses: from the IEKF's, ICP stopped
             # a degree short on pairs whose guess was 1-2 degrees off (hall start 0, nodes 0-4)
             matches = pose_graph.match_constraints(
-                refined, clouds, cfg.refine, free_endpoints=free_ends,
+                refined, scans, cfg.refine,
                 correspondence_distance=cfg.loop_closing.correspondence_distance,
                 voxel_pyramid=cfg.loop_closing.voxel_pyramid, pairs=pairs,
             )

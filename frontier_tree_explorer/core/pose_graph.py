@@ -32,7 +32,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core import scan_matching as sm
@@ -65,9 +65,48 @@ class Constraint:
     sqrt_information: NDArray[np.float64]
 
 
+@dataclasses.dataclass(frozen=True)
+class ScanFeatures:
+    """What matching needs of one scan: its finite points (N, 2) in its own frame, their range
+    profile, cKDTree and normals (``scan_matching.surface_normals``)."""
+
+    cloud: NDArray[np.float64]
+    profile: sm.RangeProfile
+    tree: cKDTree
+    normals: sm.Normals
+
+
+class ScanSet:
+    """The scans a refinement matches, each's ``ScanFeatures`` computed once when first needed.
+
+    ``clouds`` (N, 2) and ``free_endpoints`` (M, 2) (the readings without a return), each in
+    its scan's frame. One set serves every round of a refinement (``refine.rounds``): the
+    normals alone took a tenth of a two-round refinement when computed per round.
+    """
+
+    def __init__(
+        self,
+        clouds: Mapping[int, NDArray[np.float64]],
+        free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
+    ) -> None:
+        self.clouds = {n: _finite_points(c) for n, c in clouds.items()}
+        self._free_endpoints = free_endpoints or {}
+        self._features: dict[int, ScanFeatures] = {}
+
+    def features(self, n: int) -> ScanFeatures:
+        """The features of scan ``n``."""
+        if n not in self._features:
+            cloud = self.clouds[n]
+            self._features[n] = ScanFeatures(
+                cloud, sm.RangeProfile.of(cloud, self._free_endpoints.get(n)), cKDTree(cloud),
+                sm.surface_normals(cloud),
+            )
+        return self._features[n]
+
+
 def match_constraints(
     poses: Mapping[int, NDArray[np.float64]],
-    clouds: Mapping[int, NDArray[np.float64]],
+    clouds: Mapping[int, NDArray[np.float64]] | ScanSet,
     config: RefineConfig,
     *,
     free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
@@ -77,39 +116,35 @@ def match_constraints(
 ) -> list[Constraint]:
     """Match ``pairs`` of scans (every two closer than ``max_pair_distance`` when None).
 
-    ``poses`` (3,), ``clouds`` (N, 2) and ``free_endpoints`` (M, 2) (the readings without a
-    return; all in the scan's frame) of the visited nodes (and keyframes). A match within
-    ``max_correction_m`` / ``max_correction_rad`` of the current relative pose is accepted with a
-    matching ratio (eq. 3) of at least ``min_ratio``, or when it is consistent both ways
-    (``_consistent``); the accepted constraints. Both tests count a point as matched only on a
-    wall face turned the same way (``scan_matching.same_face``): on explore_bench's 0.1 m walls
-    ICP slid one face of a wall onto the other (10-30 cm, up to 5 degrees off) and the matches
-    passed on the points of the two faces; room_with_corner start 2 kept its final map 8.6 cm
-    off the truth (coverage 0.969), 1.4 cm with faces (0.990).
+    ``poses`` (3,) of the visited nodes (and keyframes); their scans as a ``ScanSet`` or as
+    ``clouds`` (N, 2) and ``free_endpoints`` (M, 2) (the readings without a return; all in the
+    scan's frame). A match within ``max_correction_m`` / ``max_correction_rad`` of the current
+    relative pose is accepted with a matching ratio (eq. 3) of at least ``min_ratio``, or when
+    it is consistent both ways (``_consistent``); the accepted constraints. Both tests count a
+    point as matched only on a wall face turned the same way (``scan_matching.same_face``): on
+    explore_bench's 0.1 m walls ICP slid one face of a wall onto the other (10-30 cm, up to 5
+    degrees off) and the matches passed on the points of the two faces; room_with_corner start
+    2 kept its final map 8.6 cm off the truth (coverage 0.969), 1.4 cm with faces (0.990).
     """
-    clouds = {n: _finite_points(c) for n, c in clouds.items()}
-    ids = sorted(n for n in poses if n in clouds and len(clouds[n]) >= 10)
+    scans = clouds if isinstance(clouds, ScanSet) else ScanSet(clouds, free_endpoints)
+    ids = sorted(n for n in poses if n in scans.clouds and len(scans.clouds[n]) >= 10)
     if len(ids) < 2:
         return []
     if pairs is None:
         pairs = close_pairs({n: poses[n] for n in ids}, config.max_pair_distance)
     usable = set(ids)
-    pairs = [(i, j) for i, j in pairs if i in usable and j in usable]
-    used = sorted({n for pair in pairs for n in pair})
-    ends = free_endpoints or {}
-    profiles = {n: sm.RangeProfile.of(clouds[n], ends.get(n)) for n in used}
-    # once per cloud, not per pair
-    normals = {n: sm.surface_normals(clouds[n]) for n in used}
-    trees = {n: cKDTree(clouds[n]) for n in used}
     out = []
     for i, j in pairs:
+        if i not in usable or j not in usable:
+            continue
+        first, second = scans.features(i), scans.features(j)
         guess = relative(poses[i], poses[j])
         try:
             result = sm.refine_pose(
-                clouds[i], clouds[j], guess,
+                first.cloud, second.cloud, guess,
                 correspondence_distance=correspondence_distance, voxel_pyramid=voxel_pyramid,
-                both_clouds=True, normals=(normals[i], normals[j]), reference_tree=trees[i],
-                same_face_ratio=True,
+                both_clouds=True, normals=(first.normals, second.normals),
+                reference_tree=first.tree, same_face_ratio=True,
             )
         except ScanMatchError:
             continue
@@ -120,15 +155,13 @@ def match_constraints(
         ):
             continue
         if result.matching_ratio < config.min_ratio and not _consistent(
-            (clouds[i], profiles[i], trees[i], normals[i]),
-            (clouds[j], profiles[j], trees[j], normals[j]),
-            result.transform, config, correspondence_distance,
+            first, second, result.transform, config, correspondence_distance,
         ):
             continue
-        seen = sm.overlap(clouds[i], clouds[j], result.transform, correspondence_distance,
-                          reference_tree=trees[i])
+        seen = sm.overlap(first.cloud, second.cloud, result.transform, correspondence_distance,
+                          reference_tree=first.tree)
         out.append(Constraint(i, j, np.asarray(result.transform, dtype=float),
-                              _match_whitening(clouds[j], seen, normals[j])))
+                              _match_whitening(second.cloud, seen, second.normals)))
     return out
 
 
@@ -193,25 +226,22 @@ def _finite_points(cloud: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _consistent(
-    first: tuple[NDArray[np.float64], sm.RangeProfile, cKDTree, sm.Normals],
-    second: tuple[NDArray[np.float64], sm.RangeProfile, cKDTree, sm.Normals],
+    first: ScanFeatures,
+    second: ScanFeatures,
     transform: NDArray[np.float64],
     config: RefineConfig,
     distance: float,
 ) -> bool:
     """Whether the match ``transform`` (3,) of ``second`` in ``first`` is consistent both ways.
 
-    Each side is a node's cloud (N, 2), its range profile, its cKDTree and its normals
-    (``scan_matching.surface_normals``). In each direction at least ``min_consistent_points``
-    points match on faces turned the same way, and of the matched and seen-through points
-    (``scan_matching.consistency_counts``) at least ``min_consistency`` are matched.
+    In each direction at least ``min_consistent_points`` points match on faces turned the same
+    way, and of the matched and seen-through points (``scan_matching.consistency_counts``) at
+    least ``min_consistency`` are matched.
     """
-    for (ref, profile, tree, ref_normals), (cur, _, _, cur_normals), pose in (
-        (first, second, transform), (second, first, inverse(transform)),
-    ):
+    for ref, cur, pose in ((first, second, transform), (second, first, inverse(transform))):
         matched, through = sm.consistency_counts(
-            ref, profile, cur, pose, distance=distance, reference_tree=tree,
-            normals=(ref_normals, cur_normals),
+            ref.cloud, ref.profile, cur.cloud, pose, distance=distance, reference_tree=ref.tree,
+            normals=(ref.normals, cur.normals),
         )
         if matched < config.min_consistent_points:
             return False
@@ -324,19 +354,52 @@ def optimize(
     z = np.array([c.z for c in constraints], dtype=float)
     w = np.array([c.sqrt_information for c in constraints], dtype=float)
 
-    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    def poses_of(x: NDArray[np.float64]) -> NDArray[np.float64]:
         p = base.copy()
         p[free_rows] = x.reshape(-1, 3)
+        return p
+
+    def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        p = poses_of(x)
         err = relative_many(z, relative_many(p[ci], p[cj]))
         return np.einsum('kij,kj->ki', w, err).ravel()
 
-    sparsity = lil_matrix((3 * len(constraints), 3 * len(free)), dtype=int)
-    for k, c in enumerate(constraints):
-        for n in (c.i, c.j):
-            if n in index:
-                sparsity[3 * k: 3 * k + 3, 3 * index[n]: 3 * index[n] + 3] = 1
+    # the Jacobian's non-zero (3, 3) blocks: constraint k's rows, node i's and node j's columns
+    # where they are free (the fixed node has none)
+    col_of = np.full(len(used), -1)
+    col_of[free_rows] = np.arange(len(free))
+    blocks_i, blocks_j = col_of[ci] >= 0, col_of[cj] >= 0
+    k_all = np.arange(len(constraints))
+    block_rows = np.concatenate([k_all[blocks_i], k_all[blocks_j]])
+    block_cols = np.concatenate([col_of[ci][blocks_i], col_of[cj][blocks_j]])
+    r3, c3 = np.meshgrid(np.arange(3), np.arange(3), indexing='ij')
+    rows_nz = (3 * block_rows[:, None, None] + r3).ravel()
+    cols_nz = (3 * block_cols[:, None, None] + c3).ravel()
+    shape = (3 * len(constraints), 3 * len(free))
+
+    def jacobian(x: NDArray[np.float64]) -> csr_matrix:
+        """The residuals' Jacobian (analytic: scipy's finite differences took a third of
+        ``solve``), from ``e = relative(z, d)``, ``d = relative(P_i, P_j)``."""
+        p = poses_of(x)
+        pi, pj = p[ci], p[cj]
+        d = relative_many(pi, pj)
+        a = pi[:, 2] + z[:, 2]  # e's translation is R(-theta_i - theta_z) (t_j - t_i - ...)
+        ca, sa = np.cos(a), np.sin(a)
+        cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
+        j_i = np.zeros((len(z), 3, 3))
+        j_i[:, 0, 0], j_i[:, 0, 1], j_i[:, 1, 0], j_i[:, 1, 1] = -ca, -sa, sa, -ca
+        # d(R(-theta_i) (t_j - t_i)) / d theta_i = (d_y, -d_x), turned by R(-theta_z)
+        j_i[:, 0, 2] = cz * d[:, 1] - sz * d[:, 0]
+        j_i[:, 1, 2] = -sz * d[:, 1] - cz * d[:, 0]
+        j_i[:, 2, 2] = -1.0
+        j_j = np.zeros((len(z), 3, 3))
+        j_j[:, :2, :2] = -j_i[:, :2, :2]
+        j_j[:, 2, 2] = 1.0
+        data = np.concatenate([(w @ j_i)[blocks_i], (w @ j_j)[blocks_j]]).ravel()
+        return csr_matrix((data, (rows_nz, cols_nz)), shape=shape)
+
     solution = least_squares(
-        residuals, x0, jac_sparsity=sparsity, loss='soft_l1', f_scale=LOSS_SCALE,
+        residuals, x0, jac=jacobian, loss='soft_l1', f_scale=LOSS_SCALE,
         method='trf', x_scale='jac', max_nfev=50,
     )
     for n in free:
