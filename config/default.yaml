@@ -54,6 +54,7 @@ explorer:
     refine.max_correction_m: 0.3      # ... within this of the current relative pose [m]
     refine.max_correction_rad: 0.1    # ... and this in heading [rad]
     refine.rounds: 2                  # match and solve this often, ICP from the last round's poses
+    refine.workers: 0                 # processes matching the pairs (0: one per core, 1: none)
     # keyframes: scans kept between nodes, odometry between them
     refine.keyframe_spacing: 2.0      # keep one every this much driving [m]
     refine.keyframe_node_matches: 4   # match each with this many nearest nodes (0: no keyframes)

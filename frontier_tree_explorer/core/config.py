@@ -107,6 +107,7 @@ class RefineConfig:
     max_correction_m: float = 0.3  # ... within this of the current relative pose [m]
     max_correction_rad: float = 0.1  # ... and this in heading [rad]
     rounds: int = 2  # match and solve this often, each round's ICP from the last one's poses
+    workers: int = 0  # processes that match the pairs (0: one per core; 1: this process only)
     # keyframes: scans kept between nodes, with odometry between them (the headless runner
     # localizes at each; the ROS node and the bag replay keep them at the odometry estimate)
     keyframe_spacing: float = 2.0  # keep one every this much driving [m]
@@ -370,6 +371,7 @@ def validate(cfg: ExplorerConfig) -> None:
     _require(rf.min_consistent_points >= 1, 'refine.min_consistent_points',
              rf.min_consistent_points, '>= 1')
     _require(rf.rounds >= 1, 'refine.rounds', rf.rounds, '>= 1')
+    _require(rf.workers >= 0, 'refine.workers', rf.workers, '>= 0 (0: one per core)')
     for name in ('keyframe_node_matches', 'keyframe_matches'):
         value = getattr(rf, name)
         _require(value >= 0, f'refine.{name}', value, '>= 0')

@@ -457,16 +457,24 @@ class Explorer:
         }
         tree_edges = pose_graph.edge_constraints(edges | odometry)
         scans = pose_graph.ScanSet(clouds, free_ends)
+        settings = pose_graph.MatchSettings(
+            cfg.refine, cfg.loop_closing.correspondence_distance,
+            tuple(cfg.loop_closing.voxel_pyramid),
+        )
         refined = everything
-        for _ in range(cfg.refine.rounds):
-            # each round's ICP starts from the last round's poses: from the IEKF's, ICP stopped
-            # a degree short on pairs whose guess was 1-2 degrees off (hall start 0, nodes 0-4)
-            matches = pose_graph.match_constraints(
-                refined, scans, cfg.refine,
-                correspondence_distance=cfg.loop_closing.correspondence_distance,
-                voxel_pyramid=cfg.loop_closing.voxel_pyramid, pairs=pairs,
-            )
-            refined, dropped = pose_graph.solve(everything, matches, tree_edges, self.tree.root)
+        processes = pose_graph.worker_count(cfg.refine.workers)
+        with pose_graph.MatchWorkers(scans, settings, processes) as workers:
+            for _ in range(cfg.refine.rounds):
+                # each round's ICP starts from the last round's poses: from the IEKF's, ICP
+                # stopped a degree short on pairs 1-2 degrees off (hall start 0, nodes 0-4)
+                matches = pose_graph.match_constraints(
+                    refined, scans, cfg.refine,
+                    correspondence_distance=settings.correspondence_distance,
+                    voxel_pyramid=settings.voxel_pyramid, pairs=pairs, workers=workers,
+                )
+                refined, dropped = pose_graph.solve(
+                    everything, matches, tree_edges, self.tree.root
+                )
         self._refined = {n: refined[n] for n in nodes}
         # a keyframe no match placed is drawn nowhere: odometry alone (the ROS node keeps them
         # untracked) could put its walls into the map a metre off

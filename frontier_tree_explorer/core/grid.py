@@ -112,8 +112,8 @@ class LocalGrid:
         crossed by the beams that hit the wall further on, and clearing them eroded the walls
         (on one simulated room half the wall cells read free). Beams are clipped to the grid: a
         hit outside still clears the part of its beam on the grid (but marks nothing occupied).
-        The result is clamped to ``[log_odds_min, log_odds_max]``. All in the grid's frame;
-        non-finite targets are ignored.
+        The cells it changes are clamped to ``[log_odds_min, log_odds_max]``. All in the grid's
+        frame; non-finite targets are ignored.
 
         The traversal is exact (every cell the segment touches, see ``_traverse``) and vectorised
         over all beams at once.
@@ -169,7 +169,10 @@ class LocalGrid:
             flat_grid = np.ascontiguousarray(self.log_odds).reshape(-1)
         np.add.at(flat_grid, free_cells, flat_grid.dtype.type(log_odds_free))
         np.add.at(flat_grid, occ_cells, flat_grid.dtype.type(log_odds_occupied))
-        np.clip(flat_grid, log_odds_min, log_odds_max, out=flat_grid)
+        # clamp the touched cells only: on the hall's 600 x 800 lattice a whole-grid clip took
+        # 0.15 ms a scan, a quarter of a second in a run's scoring and final map
+        touched = np.concatenate([free_cells, occ_cells])
+        flat_grid[touched] = np.clip(flat_grid[touched], log_odds_min, log_odds_max)
         self.log_odds = flat_grid.reshape(rows, cols)
 
     @classmethod

@@ -26,7 +26,11 @@ corridor's length stays free), so a corridor match cannot pull nodes along the c
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import logging
+import multiprocessing
+import os
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -53,6 +57,12 @@ LOSS_SCALE = 2.0
 # A pair's match whose whitened residual in a first solution exceeds this many standard
 # deviations is dropped before the final one (``solve``).
 OUTLIER_SIGMAS = 5.0
+# ``MatchWorkers``: fewer pairs are matched in this process (a refinement of the hall matches
+# about 1500 per round); the pairs go to the processes in this many parts per process
+MIN_PARALLEL_PAIRS = 200
+CHUNKS_PER_PROCESS = 4
+
+LOG = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +100,7 @@ class ScanSet:
         free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
     ) -> None:
         self.clouds = {n: _finite_points(c) for n, c in clouds.items()}
-        self._free_endpoints = free_endpoints or {}
+        self.free_endpoints = dict(free_endpoints or {})
         self._features: dict[int, ScanFeatures] = {}
 
     def features(self, n: int) -> ScanFeatures:
@@ -98,10 +108,19 @@ class ScanSet:
         if n not in self._features:
             cloud = self.clouds[n]
             self._features[n] = ScanFeatures(
-                cloud, sm.RangeProfile.of(cloud, self._free_endpoints.get(n)), cKDTree(cloud),
+                cloud, sm.RangeProfile.of(cloud, self.free_endpoints.get(n)), cKDTree(cloud),
                 sm.surface_normals(cloud),
             )
         return self._features[n]
+
+
+@dataclasses.dataclass(frozen=True)
+class MatchSettings:
+    """How a refinement matches a pair: its acceptance (``RefineConfig``) and ICP's settings."""
+
+    config: RefineConfig
+    correspondence_distance: float = 0.1  # [m]
+    voxel_pyramid: tuple[float, ...] = (0.5, 0.25, 0.1, 0.05)  # [m]
 
 
 def match_constraints(
@@ -113,6 +132,7 @@ def match_constraints(
     correspondence_distance: float = 0.1,
     voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
     pairs: Sequence[tuple[int, int]] | None = None,
+    workers: MatchWorkers | None = None,
 ) -> list[Constraint]:
     """Match ``pairs`` of scans (every two closer than ``max_pair_distance`` when None).
 
@@ -125,6 +145,8 @@ def match_constraints(
     explore_bench's 0.1 m walls ICP slid one face of a wall onto the other (10-30 cm, up to 5
     degrees off) and the matches passed on the points of the two faces; room_with_corner start
     2 kept its final map 8.6 cm off the truth (coverage 0.969), 1.4 cm with faces (0.990).
+    ``workers`` (made for the same scans and settings) match the pairs in other processes; the
+    constraints are the same.
     """
     scans = clouds if isinstance(clouds, ScanSet) else ScanSet(clouds, free_endpoints)
     ids = sorted(n for n in poses if n in scans.clouds and len(scans.clouds[n]) >= 10)
@@ -133,36 +155,146 @@ def match_constraints(
     if pairs is None:
         pairs = close_pairs({n: poses[n] for n in ids}, config.max_pair_distance)
     usable = set(ids)
-    out = []
-    for i, j in pairs:
-        if i not in usable or j not in usable:
-            continue
-        first, second = scans.features(i), scans.features(j)
-        guess = relative(poses[i], poses[j])
+    jobs = [(i, j, relative(poses[i], poses[j])) for i, j in pairs
+            if i in usable and j in usable]
+    settings = MatchSettings(config, correspondence_distance, tuple(voxel_pyramid))
+    found = workers.match(jobs) if workers is not None else None
+    if found is None:
+        found = [match_pair(scans, i, j, guess, settings) for i, j, guess in jobs]
+    return [c for c in found if c is not None]
+
+
+def match_pair(
+    scans: ScanSet, i: int, j: int, guess: NDArray[np.float64], settings: MatchSettings
+) -> Constraint | None:
+    """Match scan ``j`` on scan ``i`` by ICP from the relative pose ``guess`` (3,); the
+    constraint if the match is accepted (``match_constraints``), else None."""
+    first, second = scans.features(i), scans.features(j)
+    config, distance = settings.config, settings.correspondence_distance
+    try:
+        result = sm.refine_pose(
+            first.cloud, second.cloud, guess,
+            correspondence_distance=distance, voxel_pyramid=settings.voxel_pyramid,
+            both_clouds=True, normals=(first.normals, second.normals),
+            reference_tree=first.tree, same_face_ratio=True,
+        )
+    except ScanMatchError:
+        return None
+    off = relative(guess, result.transform)
+    if (
+        np.hypot(off[0], off[1]) > config.max_correction_m
+        or abs(off[2]) > config.max_correction_rad
+    ):
+        return None
+    if result.matching_ratio < config.min_ratio and not _consistent(
+        first, second, result.transform, config, distance,
+    ):
+        return None
+    seen = sm.overlap(first.cloud, second.cloud, result.transform, distance,
+                      reference_tree=first.tree)
+    return Constraint(i, j, np.asarray(result.transform, dtype=float),
+                      _match_whitening(second.cloud, seen, second.normals))
+
+
+class MatchWorkers:
+    """Processes that match a refinement's pairs (``match_pair``) in parallel.
+
+    Each pair's match is independent of the others, so the constraints come back in pair order
+    exactly as one process finds them. ICP (kiss-icp) holds Python's lock, so threads would not
+    help; the processes (``spawn``: safe beside the ROS node's threads) start when first asked,
+    take the scans once, keep each scan's features for every round, and stop with ``close``
+    (or the ``with`` block). ``match`` returns None when the job is too small to be worth the
+    processes' start (about half a second), or when the processes cannot start or fail; the
+    caller then matches in its own process.
+    """
+
+    def __init__(
+        self,
+        scans: ScanSet,
+        settings: MatchSettings,
+        processes: int,
+        min_pairs: int = MIN_PARALLEL_PAIRS,
+    ) -> None:
+        self._scans = scans
+        self._settings = settings
+        self._processes = processes
+        self._min_pairs = min_pairs
+        self._executor: concurrent.futures.ProcessPoolExecutor | None = None
+        self._failed = False
+
+    def match(
+        self, jobs: Sequence[tuple[int, int, NDArray[np.float64]]]
+    ) -> list[Constraint | None] | None:
+        """``match_pair`` of each ``(i, j, guess)`` job, in order; None if not done here."""
+        if self._processes < 2 or len(jobs) < self._min_pairs or self._failed:
+            return None
+        chunk = -(-len(jobs) // (CHUNKS_PER_PROCESS * self._processes))
         try:
-            result = sm.refine_pose(
-                first.cloud, second.cloud, guess,
-                correspondence_distance=correspondence_distance, voxel_pyramid=voxel_pyramid,
-                both_clouds=True, normals=(first.normals, second.normals),
-                reference_tree=first.tree, same_face_ratio=True,
+            if self._executor is None:
+                self._executor = concurrent.futures.ProcessPoolExecutor(
+                    max_workers=self._processes,
+                    mp_context=multiprocessing.get_context('spawn'),
+                    initializer=_start_worker,
+                    initargs=(self._scans.clouds, self._scans.free_endpoints, self._settings),
+                )
+            parts = self._executor.map(
+                _match_jobs, [jobs[k:k + chunk] for k in range(0, len(jobs), chunk)]
             )
-        except ScanMatchError:
-            continue
-        off = relative(guess, result.transform)
-        if (
-            np.hypot(off[0], off[1]) > config.max_correction_m
-            or abs(off[2]) > config.max_correction_rad
-        ):
-            continue
-        if result.matching_ratio < config.min_ratio and not _consistent(
-            first, second, result.transform, config, correspondence_distance,
-        ):
-            continue
-        seen = sm.overlap(first.cloud, second.cloud, result.transform, correspondence_distance,
-                          reference_tree=first.tree)
-        out.append(Constraint(i, j, np.asarray(result.transform, dtype=float),
-                              _match_whitening(second.cloud, seen, second.normals)))
-    return out
+            return [c for part in parts for c in part]
+        except (OSError, RuntimeError, concurrent.futures.process.BrokenProcessPool) as exc:
+            LOG.warning('matching in %d processes failed (%s); matching here instead',
+                        self._processes, exc)
+            self._failed = True
+            self.close()
+            return None
+
+    @property
+    def started(self) -> bool:
+        """Whether the processes are running."""
+        return self._executor is not None
+
+    def close(self) -> None:
+        """Stop the processes."""
+        if self._executor is not None:
+            self._executor.shutdown(cancel_futures=True)
+            self._executor = None
+
+    def __enter__(self) -> MatchWorkers:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+# A worker process's scans and settings (``_start_worker``).
+_WORKER: dict[str, object] = {}
+
+
+def _start_worker(
+    clouds: Mapping[int, NDArray[np.float64]],
+    free_endpoints: Mapping[int, NDArray[np.float64] | None],
+    settings: MatchSettings,
+) -> None:
+    _WORKER['scans'] = ScanSet(clouds, free_endpoints)
+    _WORKER['settings'] = settings
+
+
+def _match_jobs(
+    jobs: Sequence[tuple[int, int, NDArray[np.float64]]],
+) -> list[Constraint | None]:
+    scans, settings = _WORKER['scans'], _WORKER['settings']
+    return [match_pair(scans, i, j, guess, settings) for i, j, guess in jobs]
+
+
+def worker_count(requested: int) -> int:
+    """Processes for ``refine.workers``: ``requested``, or for 0 one per core this process may
+    use."""
+    if requested > 0:
+        return requested
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def close_pairs(

@@ -462,6 +462,9 @@ def _prepare(args: argparse.Namespace) -> tuple[Any, list[Job], list[str]]:
         check_start(gt, base, poses[k])
         for strategy in strategies:
             config = load_config(args.params, strategy, args.seed)
+            if args.jobs > 1 and config.refine.workers == 0:
+                # the bench runs --jobs explorations at a time already: one process each
+                config = config.replace(refine__workers=1)
             pose = [float(v) for v in poses[k]]
             jobs.append(Job(k, pose, strategy, config, args.coverage_every))
     return gt, jobs, strategies

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 from test_scan_matching import raycast, room_segments
 
+from frontier_tree_explorer.core import pose_graph
 from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.geometry import compose, relative
 from frontier_tree_explorer.core.pose_graph import (
     Constraint,
+    MatchSettings,
+    MatchWorkers,
+    ScanSet,
     close_pairs,
     edge_constraints,
     keyframe_pairs,
@@ -90,6 +96,53 @@ def test_refinement_recovers_perturbed_poses_in_a_room():
     assert _errors(start, truth) > 0.2
     assert _errors(refined, truth) < 0.01
     np.testing.assert_allclose(refined[0], truth[0])
+
+
+def _same_constraints(a, b):
+    assert [(c.i, c.j) for c in a] == [(c.i, c.j) for c in b]
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.z, y.z)
+        np.testing.assert_array_equal(x.sqrt_information, y.sqrt_information)
+
+
+def test_matching_in_other_processes_finds_the_same_constraints_in_every_round():
+    truth = _in_root(TRUE_POSES)
+    scans = ScanSet(_clouds(_room(), TRUE_POSES))
+    start = _perturbed(truth, np.random.default_rng(3))
+    here = match_constraints(start, scans, _WIDE)
+    assert len(here) >= 8
+    with MatchWorkers(scans, MatchSettings(_WIDE), processes=2, min_pairs=1) as workers:
+        _same_constraints(match_constraints(start, scans, _WIDE, workers=workers), here)
+        assert workers.started  # matched in the processes, not here
+        # a second round: the same processes, new guesses
+        again = match_constraints(truth, scans, _WIDE, workers=workers)
+        _same_constraints(again, match_constraints(truth, scans, _WIDE))
+
+
+def test_matching_falls_back_to_this_process_when_the_processes_cannot_start(
+    monkeypatch, caplog
+):
+    def no_processes(*_args, **_kwargs):
+        raise OSError('no more processes')
+
+    monkeypatch.setattr(pose_graph.concurrent.futures, 'ProcessPoolExecutor', no_processes)
+    truth = _in_root(TRUE_POSES)
+    scans = ScanSet(_clouds(_room(), TRUE_POSES))
+    start = _perturbed(truth, np.random.default_rng(3))
+    with caplog.at_level(logging.WARNING), MatchWorkers(
+        scans, MatchSettings(_WIDE), processes=2, min_pairs=1
+    ) as workers:
+        found = match_constraints(start, scans, _WIDE, workers=workers)
+    _same_constraints(found, match_constraints(start, scans, _WIDE))
+    assert 'no more processes' in caplog.text
+
+
+def test_a_small_job_is_matched_in_this_process():
+    scans = ScanSet(_clouds(_room(), TRUE_POSES))
+    workers = MatchWorkers(scans, MatchSettings(_WIDE), processes=2)  # min_pairs: 200
+    assert workers.match([(0, 1, np.zeros(3))]) is None
+    assert MatchWorkers(scans, MatchSettings(_WIDE), processes=1, min_pairs=1).match(
+        [(0, 1, np.zeros(3))]) is None
 
 
 def test_far_pairs_and_bad_matches_give_no_constraint():

@@ -72,6 +72,7 @@ def test_overrides_are_read_into_the_config_int_accepted_for_float(ctx):
         ('refine.keyframe_radius', 0.0),
         ('refine.keyframe_spacing', 0.0),
         ('refine.rounds', 0),
+        ('refine.workers', -1),
     ],
 )
 def test_invalid_value_is_refused_at_start_naming_it(ctx, name, value):
