@@ -15,7 +15,6 @@ from scipy import ndimage
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN, LocalGrid
 from frontier_tree_explorer.sim.maps import GroundTruthMap, reachable_free
-from frontier_tree_explorer.sim.world import Simulator
 
 # mappable_free: sensor positions on a coarse lattice over the robot's region [m], then on a fine
 # one within REFINE_DISTANCE of the cells the coarse pass did not see; beams per position
@@ -24,7 +23,6 @@ COARSE_SPACING = 1.0
 FINE_SPACING = 0.25
 REFINE_DISTANCE = 2.0  # [m]
 VIEWPOINT_BEAMS = 1440
-VIEWPOINTS_PER_CAST = 64  # positions ray-cast together (one vectorised cast_rays call)
 
 
 def mappable_free(
@@ -35,24 +33,24 @@ def mappable_free(
     These are the cells coverage is counted on: the free cells of the start's free component
     (``maps.reachable_free``) that a beam of the scanners' range reaches from somewhere the
     robot can stand (the start's component of cells with clearance > ``robot.radius``, sampled
-    every ``VIEWPOINT_SPACING``). Free cells no beam can reach (a slit behind a thin wall, the
-    inside of a cupboard seen only through a gap) are not counted: no explorer could map them.
+    every ``COARSE_SPACING``, then every ``FINE_SPACING`` near the cells that missed). Free
+    cells no beam can reach (a slit behind a thin wall, the inside of a cupboard seen only
+    through a gap) are not counted: no explorer could map them.
     """
     start = np.asarray(start_pose, dtype=float).reshape(3)
     connected = reachable_free(gt, start[:2], config.robot.radius) & gt.free
     labels, _ = ndimage.label(gt.clearance() > config.robot.radius)
     r, c = gt.world_to_cell(start[None, :2])[0]
     region = np.argwhere(labels == labels[r, c])
-    sim = Simulator(gt, config, start)
-    seen = LocalGrid(np.zeros(gt.shape, dtype=np.float32), gt.resolution,
-                     np.asarray(gt.origin[:2], dtype=float).copy())
-    _look_from(sim, seen, gt.cell_to_world(_on_lattice(region, COARSE_SPACING, gt)), config)
-    unseen = connected & (seen.log_odds >= 0)
+    seen = np.zeros(gt.shape, dtype=bool)
+    beams = _beam_cells(gt.resolution, config.scan.max_range)
+    _look_from(gt, seen, _on_lattice(region, COARSE_SPACING, gt), beams)
+    unseen = connected & ~seen
     if unseen.any():
         near = ndimage.distance_transform_edt(~unseen) * gt.resolution <= REFINE_DISTANCE
         fine = _on_lattice(region, FINE_SPACING, gt)
-        _look_from(sim, seen, gt.cell_to_world(fine[near[fine[:, 0], fine[:, 1]]]), config)
-    return connected & (seen.log_odds < 0)
+        _look_from(gt, seen, fine[near[fine[:, 0], fine[:, 1]]], beams)
+    return connected & seen
 
 
 def _on_lattice(cells: NDArray[np.int64], spacing: float, gt: GroundTruthMap) -> NDArray[np.int64]:
@@ -62,23 +60,74 @@ def _on_lattice(cells: NDArray[np.int64], spacing: float, gt: GroundTruthMap) ->
 
 
 def _look_from(
-    sim: Simulator, seen: LocalGrid, viewpoints: NDArray[np.float64], config: ExplorerConfig
+    gt: GroundTruthMap,
+    seen: NDArray[np.bool_],
+    viewpoints: NDArray[np.int64],
+    beams: tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.bool_]],
 ) -> None:
-    """Mark in ``seen`` (log-odds < 0) every cell a 360 degree scan from ``viewpoints`` crosses."""
+    """Set in ``seen`` (rows, cols) every cell a 360 degree scan from ``viewpoints`` crosses.
+
+    ``viewpoints`` (K, 2) are ``[row, col]`` cells, the scans taken at their centres, so every
+    beam crosses the same cells relative to its viewpoint's (``beams``, from ``_beam_cells``):
+    a beam marks its cells up to the first wall cell, or to the scanners' range. The cells
+    that ray-casting each scan (``Simulator.cast_rays``) and inserting it
+    (``LocalGrid.insert_scan``) mark, but the 1440 beams are traced once, not at each of the
+    thousand viewpoints of a building (3.9 s of a hall run's scoring before).
+    """
+    beam_rows, beam_cols, in_range = beams
+    rows, cols = gt.shape
+    # the walls on a lattice with a border as wide as a beam is long (so that a beam's cells
+    # are the viewpoint's flat index plus fixed offsets), followed by as many cells all wall,
+    # where the offsets of a beam's cells past the range point
+    pad = int(max(np.abs(beam_rows).max(), np.abs(beam_cols).max())) + 1
+    wide = cols + 2 * pad
+    walls = np.pad(gt.occupied, pad, constant_values=True).ravel()
+    walls = np.concatenate([walls, np.ones(walls.size, dtype=bool)])
+    offsets = np.where(in_range, beam_rows * wide + beam_cols, walls.size // 2)
+    along = np.arange(offsets.shape[1])[None, :]
+    marked = np.zeros(walls.size, dtype=bool)
+    for r0, c0 in viewpoints:
+        cells = offsets + ((r0 + pad) * wide + c0 + pad)
+        first = np.argmax(walls[cells], axis=1)  # every beam ends past the range: on a wall
+        marked[cells[along < first[:, None]]] = True
+    inner = marked[: walls.size // 2].reshape(rows + 2 * pad, wide)
+    seen |= inner[pad:pad + rows, pad:pad + cols]
+
+
+def _beam_cells(
+    resolution: float, max_range: float
+) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.bool_]]:
+    """The cells ``VIEWPOINT_BEAMS`` beams from a cell's centre cross, in order along each.
+
+    Rows and columns ``(B, L)`` relative to the start cell, and which of them a beam enters
+    within ``max_range`` [m] ``(B, L)`` (padded with False; every row ends with one). Written
+    here (scipy has no grid traversal): each beam crosses column boundaries at ``(k - 1/2) /
+    |cos a|`` and row boundaries at ``(k - 1/2) / |sin a|`` cells, and steps one cell at each.
+    """
     angles = np.linspace(-np.pi, np.pi, VIEWPOINT_BEAMS, endpoint=False)
-    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    max_range = config.scan.max_range
-    for i in range(0, len(viewpoints), VIEWPOINTS_PER_CAST):
-        batch = viewpoints[i:i + VIEWPOINTS_PER_CAST]
-        ranges = sim.cast_rays(
-            np.repeat(batch, VIEWPOINT_BEAMS, axis=0), np.tile(angles, len(batch)), max_range
-        ).reshape(len(batch), VIEWPOINT_BEAMS)
-        for origin, beam in zip(batch, ranges, strict=True):
-            hit = np.isfinite(beam)
-            ends = origin + np.where(hit, beam, max_range)[:, None] * directions
-            # only the free marks count: a cell any beam passes through is seen
-            seen.insert_scan(origin, ends[hit], ends[~hit], log_odds_free=-1.0,
-                             log_odds_occupied=0.0, log_odds_min=-np.inf, log_odds_max=0.0)
+    reach = max_range / resolution  # [cells]
+    n = int(np.ceil(reach)) + 1
+    k = np.arange(1, n + 1) - 0.5
+    with np.errstate(divide='ignore'):
+        t_col = k[None, :] / np.abs(np.cos(angles))[:, None]  # (B, n), inf for a vertical beam
+        t_row = k[None, :] / np.abs(np.sin(angles))[:, None]
+    times = np.concatenate([t_col, t_row], axis=1)
+    is_col = np.concatenate([np.ones_like(t_col, bool), np.zeros_like(t_row, bool)], axis=1)
+    order = np.argsort(times, axis=1, kind='stable')
+    times = np.take_along_axis(times, order, axis=1)
+    is_col = np.take_along_axis(is_col, order, axis=1)
+    step_c = np.sign(np.round(np.cos(angles), 12)).astype(np.int32)[:, None]
+    step_r = np.sign(np.round(np.sin(angles), 12)).astype(np.int32)[:, None]
+    d_col = np.cumsum(is_col * step_c, axis=1, dtype=np.int32)
+    d_row = np.cumsum(~is_col * step_r, axis=1, dtype=np.int32)
+    beams = len(angles)
+    zeros = np.zeros((beams, 1), dtype=np.int32)
+    in_range = np.concatenate(
+        [np.ones((beams, 1), bool), times <= reach, np.zeros((beams, 1), bool)], axis=1
+    )
+    used = int(in_range.any(axis=0).nonzero()[0].max()) + 2  # the last True, then one False
+    return (np.concatenate([zeros, d_row, zeros], axis=1)[:, :used],
+            np.concatenate([zeros, d_col, zeros], axis=1)[:, :used], in_range[:, :used])
 
 
 def states_on_ground_truth(

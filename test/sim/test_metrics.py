@@ -129,3 +129,35 @@ def test_mappable_free_leaves_out_a_slit_no_beam_reaches() -> None:
     room = np.zeros(gt.shape, dtype=bool)
     room[1:31, 1:31] = True
     assert mappable[room].all()  # every cell of the room is seen from somewhere
+
+
+def test_mappable_cells_are_those_ray_cast_scans_cross() -> None:
+    """``_look_from`` marks the cells that casting each beam and inserting the scan marks."""
+    from frontier_tree_explorer.core.config import ExplorerConfig
+    from frontier_tree_explorer.sim.metrics import VIEWPOINT_BEAMS, _beam_cells, _look_from
+    from frontier_tree_explorer.sim.world import Simulator
+
+    state = np.full((60, 90), IMAGE_OCCUPIED, dtype=np.int8)
+    state[1:59, 1:89] = IMAGE_FREE  # a 8.8 x 5.8 m room (0.1 m cells), larger than ...
+    state[20:24, 30:33] = IMAGE_OCCUPIED  # ... a pillar's shadow and ...
+    state[35, 50:80] = IMAGE_OCCUPIED  # ... a wall's, and a diagonal wall
+    for k in range(12):
+        state[5 + k, 60 + k] = IMAGE_OCCUPIED
+    gt = from_image_state(state, RES)
+    cfg = ExplorerConfig().replace(scan__max_range=4.0)  # some beams end in free space
+    viewpoints = np.array([[10, 10], [30, 45], [50, 85], [40, 60]])
+    fast = np.zeros(gt.shape, dtype=bool)
+    _look_from(gt, fast, viewpoints, _beam_cells(gt.resolution, cfg.scan.max_range))
+    sim = Simulator(gt, cfg, np.array([0.5, 0.5, 0.0]))
+    seen = LocalGrid(np.zeros(gt.shape, dtype=np.float32), gt.resolution, np.zeros(2))
+    angles = np.linspace(-np.pi, np.pi, VIEWPOINT_BEAMS, endpoint=False)
+    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    for origin in gt.cell_to_world(viewpoints):
+        ranges = sim.cast_rays(np.repeat(origin[None], len(angles), 0), angles, 4.0)
+        hit = np.isfinite(ranges)
+        ends = origin + np.where(hit, ranges, 4.0)[:, None] * directions
+        seen.insert_scan(origin, ends[hit], ends[~hit], log_odds_free=-1.0,
+                         log_odds_occupied=0.0, log_odds_min=-np.inf, log_odds_max=0.0)
+    cast = seen.log_odds < 0
+    assert cast.sum() > 1000 and not cast.all()
+    np.testing.assert_array_equal(fast, cast)
