@@ -31,7 +31,10 @@ import dataclasses
 import logging
 import multiprocessing
 import os
+import pickle
+import tempfile
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -220,6 +223,7 @@ class MatchWorkers:
         self._processes = processes
         self._min_pairs = min_pairs
         self._executor: concurrent.futures.ProcessPoolExecutor | None = None
+        self._folder: tempfile.TemporaryDirectory[str] | None = None
         self._failed = False
 
     def match(
@@ -231,12 +235,7 @@ class MatchWorkers:
         chunk = -(-len(jobs) // (CHUNKS_PER_PROCESS * self._processes))
         try:
             if self._executor is None:
-                self._executor = concurrent.futures.ProcessPoolExecutor(
-                    max_workers=self._processes,
-                    mp_context=multiprocessing.get_context('spawn'),
-                    initializer=_start_worker,
-                    initargs=(self._scans.clouds, self._scans.free_endpoints, self._settings),
-                )
+                self._executor = self._start()
             parts = self._executor.map(
                 _match_jobs, [jobs[k:k + chunk] for k in range(0, len(jobs), chunk)]
             )
@@ -248,6 +247,23 @@ class MatchWorkers:
             self.close()
             return None
 
+    def _start(self) -> concurrent.futures.ProcessPoolExecutor:
+        """Start the processes; they read the scans from a file in a temporary directory.
+
+        Handed over in the processes' start arguments instead, the scans (13 MB on the hall)
+        went down a pipe that each process empties only once it has imported this package,
+        one process after the other: 0.75 s each.
+        """
+        self._folder = tempfile.TemporaryDirectory(prefix='frontier_tree_scans_')
+        path = Path(self._folder.name) / 'scans.pickle'
+        with path.open('wb') as out:
+            pickle.dump((self._scans.clouds, self._scans.free_endpoints), out,
+                        protocol=pickle.HIGHEST_PROTOCOL)
+        return concurrent.futures.ProcessPoolExecutor(
+            max_workers=self._processes, mp_context=multiprocessing.get_context('spawn'),
+            initializer=_start_worker, initargs=(str(path), self._settings),
+        )
+
     @property
     def started(self) -> bool:
         """Whether the processes are running."""
@@ -258,6 +274,9 @@ class MatchWorkers:
         if self._executor is not None:
             self._executor.shutdown(cancel_futures=True)
             self._executor = None
+        if self._folder is not None:
+            self._folder.cleanup()
+            self._folder = None
 
     def __enter__(self) -> MatchWorkers:
         return self
@@ -270,11 +289,9 @@ class MatchWorkers:
 _WORKER: dict[str, object] = {}
 
 
-def _start_worker(
-    clouds: Mapping[int, NDArray[np.float64]],
-    free_endpoints: Mapping[int, NDArray[np.float64] | None],
-    settings: MatchSettings,
-) -> None:
+def _start_worker(path: str, settings: MatchSettings) -> None:
+    with Path(path).open('rb') as scans:  # written by MatchWorkers._start
+        clouds, free_endpoints = pickle.load(scans)
     _WORKER['scans'] = ScanSet(clouds, free_endpoints)
     _WORKER['settings'] = settings
 
