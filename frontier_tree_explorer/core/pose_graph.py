@@ -27,13 +27,16 @@ corridor's length stays free), so a corridor match cannot pull nodes along the c
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import logging
 import multiprocessing
 import os
 import pickle
+import sys
 import tempfile
-from collections.abc import Mapping, Sequence
+import types
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -236,9 +239,10 @@ class MatchWorkers:
         try:
             if self._executor is None:
                 self._executor = self._start()
-            parts = self._executor.map(
-                _match_jobs, [jobs[k:k + chunk] for k in range(0, len(jobs), chunk)]
-            )
+            with _main_script_hidden():  # the processes start here, in map
+                parts = self._executor.map(
+                    _match_jobs, [jobs[k:k + chunk] for k in range(0, len(jobs), chunk)]
+                )
             return [c for part in parts for c in part]
         except (OSError, RuntimeError, concurrent.futures.process.BrokenProcessPool) as exc:
             LOG.warning('matching in %d processes failed (%s); matching here instead',
@@ -283,6 +287,25 @@ class MatchWorkers:
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
+
+
+@contextlib.contextmanager
+def _main_script_hidden() -> Iterator[None]:
+    """Start processes that do not run the caller's main script.
+
+    A ``spawn`` process imports the parent's ``__main__`` by its path or name, which runs a
+    script's top level again unless it is guarded by ``if __name__ == '__main__'``: a user's
+    plain script that explores would explore again in each process (it did, three times over,
+    until the processes refused to start processes themselves). The workers need nothing from
+    it (their functions live here), so while they start ``__main__`` is an empty module.
+    """
+    main = sys.modules.get('__main__')
+    sys.modules['__main__'] = types.ModuleType('__main__')
+    try:
+        yield
+    finally:
+        if main is not None:
+            sys.modules['__main__'] = main
 
 
 # A worker process's scans and settings (``_start_worker``).

@@ -276,3 +276,29 @@ def test_keyframes_between_far_nodes_correct_what_the_nodes_alone_cannot():
     refined, _ = solve(start, matches, edge_constraints(links), 0)
     assert _errors({1: refined[1]}, {1: truth[1]}) < 0.03
     assert abs(refined[1][2] - truth[1][2]) < 0.01
+
+
+def test_matching_processes_do_not_run_an_unguarded_main_script_again(tmp_path) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    script = tmp_path / 'explore.py'  # no ``if __name__ == '__main__'``: run again on import
+    script.write_text(
+        f'import sys\nsys.path.insert(0, {str(here)!r})\n'
+        'print("top level ran", flush=True)\n'
+        'import test_pose_graph as t\n'
+        'from frontier_tree_explorer.core.pose_graph import (\n'
+        '    MatchSettings, MatchWorkers, ScanSet, match_constraints)\n'
+        'truth = t._in_root(t.TRUE_POSES)\n'
+        'scans = ScanSet(t._clouds(t._room(), t.TRUE_POSES))\n'
+        'with MatchWorkers(scans, MatchSettings(t._WIDE), processes=2, min_pairs=1) as w:\n'
+        '    found = match_constraints(truth, scans, t._WIDE, workers=w)\n'
+        '    print("matched in processes", w.started, len(found), flush=True)\n'
+    )
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=120, check=True)
+    assert out.stdout.count('top level ran') == 1, out.stdout + out.stderr
+    assert 'matched in processes True' in out.stdout
+    assert 'failed' not in out.stderr
