@@ -1670,7 +1670,11 @@ def render_scans(
 
     ``clouds[i]`` (N, 2) and ``free_ends[i]`` (M, 2) or None are in the frame of ``poses[i]``.
     ``like`` gives the output lattice (resolution, origin, shape); without it the grid spans
-    every pose's sensor range at ``grid.resolution``. Log-odds as ``LocalGrid.from_scan``.
+    every pose's sensor range at ``grid.resolution``. Log-odds as ``LocalGrid.from_scan``, but
+    every scan's evidence summed and clamped once at the end: clamped after each scan, the map
+    depended on the scans' order, a few stray hits of a late scan overriding tens of earlier
+    free passes (on 19 stored runs the walls came out more complete on all, coverage higher on
+    14; ``docs/ARCHITECTURE.md``).
     """
     cfg = config.grid
     if like is not None:
@@ -1689,9 +1693,9 @@ def render_scans(
             np.zeros((0, 2)) if cloud is None else transform_points(pose, cloud),
             None if ends is None else transform_points(pose, ends),
             log_odds_free=cfg.log_odds_free, log_odds_occupied=cfg.log_odds_occupied,
-            log_odds_min=cfg.log_odds_min, log_odds_max=cfg.log_odds_max,
-            hit_depth=0.5 * grid.resolution,
+            log_odds_min=-np.inf, log_odds_max=np.inf, hit_depth=0.5 * grid.resolution,
         )
+    np.clip(grid.log_odds, cfg.log_odds_min, cfg.log_odds_max, out=grid.log_odds)
     return grid
 
 

@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from frontier_tree_explorer.core.config import ExplorerConfig
-from frontier_tree_explorer.core.explorer import Explorer, Observation, constrained_correction
+from frontier_tree_explorer.core.explorer import (
+    Explorer,
+    Observation,
+    constrained_correction,
+    render_scans,
+)
 from frontier_tree_explorer.core.geometry import inverse, transform_points
 
 
@@ -287,3 +292,25 @@ def test_add_keyframe_places_the_scan_at_the_odometry_estimate() -> None:
     expected = [2.0 * np.sin(0.5), 2.0 * np.cos(0.5), 0.0]
     assert explorer._keyframes[0].in_node == pytest.approx(expected)
     assert explorer._odometry_links[0][:2] == (0, -1)
+
+
+def test_the_final_map_does_not_depend_on_the_scans_order() -> None:
+    """Ten scans see a cell free, one (a metre off) puts a wall in it: the free passes win.
+
+    Clamped after each scan, the ten free passes stopped at ``grid.log_odds_min`` (-4) and the
+    late scan's hits made the cell occupied; summed, it stays free whatever the order.
+    """
+    config = ExplorerConfig()
+    wall_x = 3.0
+    ys = np.linspace(-0.5, 0.5, 41)
+    far_wall = np.column_stack([np.full_like(ys, wall_x), ys])  # seen from (0, 0)
+    near_wall = np.column_stack([np.full_like(ys, wall_x - 1.0), ys])  # the stray scan
+    poses = [np.zeros(3)] * 10 + [np.zeros(3)]
+    clouds = [far_wall] * 10 + [near_wall]
+    ends = [None] * 11
+    first = render_scans(poses, clouds, ends, config)
+    last = render_scans(poses[::-1], clouds[::-1], ends, config)
+    np.testing.assert_array_equal(first.log_odds, last.log_odds)
+    cell = first.world_to_cell(np.array([[wall_x - 1.0 + 0.02, 0.0]]))[0]
+    assert first.log_odds[cell[0], cell[1]] < 0  # 10 x -0.4 + 0.85: free
+    assert first.log_odds.min() >= config.grid.log_odds_min
