@@ -108,6 +108,9 @@ class RefineConfig:
     max_correction_rad: float = 0.1  # ... and this in heading [rad]
     rounds: int = 2  # match and solve this often, each round's ICP from the last one's poses
     workers: int = 0  # processes that match the pairs (0: one per core; 1: this process only)
+    voxel_pyramid: list[float] = dataclasses.field(
+        default_factory=lambda: [0.25]
+    )  # a pair's kiss-icp voxel sizes [m], coarse to fine, then point-to-line ICP
     # keyframes: scans kept between nodes, with odometry between them (the headless runner
     # localizes at each; the ROS node and the bag replay keep them at the odometry estimate)
     keyframe_spacing: float = 2.0  # keep one every this much driving [m]
@@ -372,6 +375,10 @@ def validate(cfg: ExplorerConfig) -> None:
              rf.min_consistent_points, '>= 1')
     _require(rf.rounds >= 1, 'refine.rounds', rf.rounds, '>= 1')
     _require(rf.workers >= 0, 'refine.workers', rf.workers, '>= 0 (0: one per core)')
+    _require(
+        len(rf.voxel_pyramid) >= 1 and all(v > 0 for v in rf.voxel_pyramid),
+        'refine.voxel_pyramid', rf.voxel_pyramid, 'a non-empty list of sizes > 0 [m]',
+    )
     for name in ('keyframe_node_matches', 'keyframe_matches'):
         value = getattr(rf, name)
         _require(value >= 0, f'refine.{name}', value, '>= 0')

@@ -457,10 +457,7 @@ class Explorer:
         }
         tree_edges = pose_graph.edge_constraints(edges | odometry)
         scans = pose_graph.ScanSet(clouds, free_ends)
-        settings = pose_graph.MatchSettings(
-            cfg.refine, cfg.loop_closing.correspondence_distance,
-            tuple(cfg.loop_closing.voxel_pyramid),
-        )
+        settings = pose_graph.MatchSettings(cfg.refine, cfg.loop_closing.correspondence_distance)
         refined = everything
         processes = pose_graph.worker_count(cfg.refine.workers)
         with pose_graph.MatchWorkers(scans, settings, processes) as workers:
@@ -469,8 +466,8 @@ class Explorer:
                 # stopped a degree short on pairs 1-2 degrees off (hall start 0, nodes 0-4)
                 matches = pose_graph.match_constraints(
                     refined, scans, cfg.refine,
-                    correspondence_distance=settings.correspondence_distance,
-                    voxel_pyramid=settings.voxel_pyramid, pairs=pairs, workers=workers,
+                    correspondence_distance=settings.correspondence_distance, pairs=pairs,
+                    workers=workers,
                 )
                 refined, dropped = pose_graph.solve(
                     everything, matches, tree_edges, self.tree.root

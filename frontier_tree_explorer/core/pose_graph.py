@@ -122,11 +122,11 @@ class ScanSet:
 
 @dataclasses.dataclass(frozen=True)
 class MatchSettings:
-    """How a refinement matches a pair: its acceptance (``RefineConfig``) and ICP's settings."""
+    """How a refinement matches a pair: ``RefineConfig`` (acceptance, ``voxel_pyramid``) and the
+    correspondence distance of ICP and eq. 3 [m]."""
 
     config: RefineConfig
     correspondence_distance: float = 0.1  # [m]
-    voxel_pyramid: tuple[float, ...] = (0.5, 0.25, 0.1, 0.05)  # [m]
 
 
 def match_constraints(
@@ -136,7 +136,6 @@ def match_constraints(
     *,
     free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
     correspondence_distance: float = 0.1,
-    voxel_pyramid: Sequence[float] = (0.5, 0.25, 0.1, 0.05),
     pairs: Sequence[tuple[int, int]] | None = None,
     workers: MatchWorkers | None = None,
 ) -> list[Constraint]:
@@ -151,8 +150,8 @@ def match_constraints(
     explore_bench's 0.1 m walls ICP slid one face of a wall onto the other (10-30 cm, up to 5
     degrees off) and the matches passed on the points of the two faces; room_with_corner start
     2 kept its final map 8.6 cm off the truth (coverage 0.969), 1.4 cm with faces (0.990).
-    ``workers`` (made for the same scans and settings) match the pairs in other processes; the
-    constraints are the same.
+    ``workers`` (made for the same scans and settings, else ``ValueError``) match the pairs in
+    other processes; the constraints are the same.
     """
     scans = clouds if isinstance(clouds, ScanSet) else ScanSet(clouds, free_endpoints)
     ids = sorted(n for n in poses if n in scans.clouds and len(scans.clouds[n]) >= 10)
@@ -163,7 +162,10 @@ def match_constraints(
     usable = set(ids)
     jobs = [(i, j, relative(poses[i], poses[j])) for i, j in pairs
             if i in usable and j in usable]
-    settings = MatchSettings(config, correspondence_distance, tuple(voxel_pyramid))
+    settings = MatchSettings(config, correspondence_distance)
+    if workers is not None and (workers.settings != settings or workers.scans is not scans):
+        msg = f'match workers made for other scans or settings ({workers.settings}): {settings}'
+        raise ValueError(msg)
     found = workers.match(jobs) if workers is not None else None
     if found is None:
         found = [match_pair(scans, i, j, guess, settings) for i, j, guess in jobs]
@@ -174,15 +176,23 @@ def match_pair(
     scans: ScanSet, i: int, j: int, guess: NDArray[np.float64], settings: MatchSettings
 ) -> Constraint | None:
     """Match scan ``j`` on scan ``i`` by ICP from the relative pose ``guess`` (3,); the
-    constraint if the match is accepted (``match_constraints``), else None."""
+    constraint if the match is accepted (``match_constraints``), else None.
+
+    The kiss-icp pyramid (``refine.voxel_pyramid``) ends in point-to-line ICP
+    (``scan_matching.align_point_to_line``): point to point, the matches of the hall's nodes
+    (start 0) were 0.28 cm (median) and 1.35 cm (90th percentile) off the truth, and the final
+    map's walls a cell thicker where two scans disagreed by that much (coverage 0.9939);
+    with it 0.15 and 0.57 cm (0.9982). The pair's poses are within ``max_correction_m`` of each
+    other, so the coarse levels of the loop closing's pyramid are not needed.
+    """
     first, second = scans.features(i), scans.features(j)
     config, distance = settings.config, settings.correspondence_distance
     try:
         result = sm.refine_pose(
             first.cloud, second.cloud, guess,
-            correspondence_distance=distance, voxel_pyramid=settings.voxel_pyramid,
+            correspondence_distance=distance, voxel_pyramid=tuple(config.voxel_pyramid),
             both_clouds=True, normals=(first.normals, second.normals),
-            reference_tree=first.tree, same_face_ratio=True,
+            reference_tree=first.tree, same_face_ratio=True, point_to_line=True,
         )
     except ScanMatchError:
         return None
@@ -267,6 +277,16 @@ class MatchWorkers:
             max_workers=self._processes, mp_context=multiprocessing.get_context('spawn'),
             initializer=_start_worker, initargs=(str(path), self._settings),
         )
+
+    @property
+    def settings(self) -> MatchSettings:
+        """What the processes match with."""
+        return self._settings
+
+    @property
+    def scans(self) -> ScanSet:
+        """The scans the processes match."""
+        return self._scans
 
     @property
     def started(self) -> bool:

@@ -504,6 +504,7 @@ def refine_pose(
     normals: tuple[Normals, Normals] | None = None,
     reference_tree: cKDTree | None = None,
     same_face_ratio: bool = False,
+    point_to_line: bool = False,
 ) -> MatchResult:
     """ICP of ``current`` on ``reference`` from ``initial_guess`` only: localization, not search.
 
@@ -515,7 +516,8 @@ def refine_pose(
     counts all points (eq. 3). ``reference_tree``: the reference's cKDTree if already built
     (``tree_of``). ``same_face_ratio`` (both clouds seen from their frames' origins): the ratio
     counts only the points matched on a wall face turned the same way (``same_face``), not a
-    thin wall's other face. Raises ``ScanMatchError`` for fewer than 10 points.
+    thin wall's other face. ``point_to_line``: the pyramid's pose is refined by
+    ``align_point_to_line`` last. Raises ``ScanMatchError`` for fewer than 10 points.
     """
     ref, cur = _finite_clouds(reference, current)
     guess = np.asarray(initial_guess, dtype=float).reshape(3)
@@ -525,13 +527,19 @@ def refine_pose(
     pyramid = _Pyramid(ref_icp, voxel_pyramid)
     pose = pyramid.align(pyramid.sources(cur_icp), guess, slice(0, None))
     tree = tree_of(ref, reference_tree)
+    both_normals = None
+    if same_face_ratio or point_to_line:
+        given = (None, None) if normals is None else normals
+        both_normals = (_normals_of(ref, given[0]), _normals_of(cur, given[1]))
+    if point_to_line:
+        pose = align_point_to_line(
+            ref, both_normals[0], cur, both_normals[1], pose,
+            distance=correspondence_distance, reference_tree=tree,
+        )
     moved = transform_points(pose, cur)
     faces = None
     if same_face_ratio:
-        ref_normals, cur_normals = (
-            (surface_normals(ref), surface_normals(cur)) if normals is None else normals
-        )
-        faces = (_normals_of(ref, ref_normals), _normals_of(cur, cur_normals), pose)
+        faces = (both_normals[0], both_normals[1], pose)
     nearest = tree.query(moved, k=1, distance_upper_bound=correspondence_distance)
     return MatchResult(
         transform=pose,
@@ -541,6 +549,71 @@ def refine_pose(
         candidates_tried=1,
         rmse=_rmse(tree, moved, correspondence_distance, nearest),
     )
+
+
+# Point-to-line refinement: the Huber scale of a residual [m] (the range noise) and when to stop.
+LINE_HUBER_M = 0.01
+LINE_ITERATIONS = 4  # on the hall's refinement 3 were as good as 6, their limit
+LINE_STEP_M = 5e-4
+LINE_STEP_RAD = 5e-5
+# Damping of the normal equations, a share of their mean diagonal: a direction no wall pins
+# (a corridor's length) keeps the pose it came with instead of a step on noise.
+LINE_DAMPING = 1e-3
+
+
+def align_point_to_line(
+    reference: FloatArray,
+    reference_normals: Normals,
+    current: FloatArray,
+    current_normals: Normals,
+    start: ArrayLike,
+    *,
+    distance: float,
+    reference_tree: cKDTree | None = None,
+) -> FloatArray:
+    """Refine the pose ``start`` (3,) of ``current`` (M, 2) on ``reference`` (N, 2), point to line.
+
+    Gauss-Newton on the distances of the current points to the tangent lines of their nearest
+    reference points (within ``distance`` [m], on a wall face turned the same way,
+    ``same_face``), with a Huber weight (``LINE_HUBER_M``). Written here because kiss-icp
+    registers point to point only: two scans sample a wall at different places, and a point
+    that lies between two of the other scan's points pulls along the wall as well as onto it.
+    On the hall's refinement (start 0) the matches between nodes were 0.28 cm (median) and
+    1.35 cm (90th percentile) off the truth after the kiss-icp pyramid, 0.15 and 0.57 cm after
+    this; their headings 0.031 and 0.087 degrees, then 0.010 and 0.034. Both normals are
+    ``surface_normals``; a reference point without a defined normal is not used.
+    """
+    ref_vectors, ref_defined = reference_normals
+    cur_vectors, cur_defined = current_normals
+    tree = tree_of(reference, reference_tree)
+    pose = np.asarray(start, dtype=float).reshape(3).copy()
+    for _ in range(LINE_ITERATIONS):
+        moved = transform_points(pose, current)
+        dist, index = tree.query(moved, k=1, distance_upper_bound=distance)
+        matched = np.flatnonzero(np.isfinite(dist))
+        near = index[matched]
+        turned = cur_vectors[matched] @ rotation_matrix(pose[2]).T
+        keep = ref_defined[near] & (
+            (np.einsum('ki,ki->k', ref_vectors[near], turned) > 0.0) | ~cur_defined[matched]
+        )
+        if np.count_nonzero(keep) < MIN_POINTS:
+            break
+        p, n = moved[matched[keep]], ref_vectors[near[keep]]
+        residual = np.einsum('ki,ki->k', n, p - reference[near[keep]])
+        # d(residual)/d(dx, dy, dtheta) of a small motion applied in the reference frame
+        jacobian = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * p[:, 0] - n[:, 0] * p[:, 1]])
+        weight = LINE_HUBER_M / np.maximum(np.abs(residual), LINE_HUBER_M)
+        hessian = jacobian.T @ (jacobian * weight[:, None])
+        hessian += LINE_DAMPING * np.trace(hessian) / 3.0 * np.eye(3)
+        step = -np.linalg.solve(hessian, jacobian.T @ (weight * residual))
+        c, s = np.cos(step[2]), np.sin(step[2])
+        pose = np.array([
+            c * pose[0] - s * pose[1] + step[0], s * pose[0] + c * pose[1] + step[1],
+            wrap_angle(pose[2] + step[2]),
+        ])
+        if np.hypot(step[0], step[1]) < LINE_STEP_M and abs(step[2]) < LINE_STEP_RAD:
+            break
+    return pose
 
 
 def surface_normals(

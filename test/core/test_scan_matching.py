@@ -16,6 +16,7 @@ from frontier_tree_explorer.core.geometry import relative, transform_points, wra
 from frontier_tree_explorer.core.scan_matching import (
     MAX_BHATTACHARYYA,
     RangeProfile,
+    align_point_to_line,
     bhattacharyya_distance,
     consistency_counts,
     direction_histogram,
@@ -312,6 +313,53 @@ def test_refine_pose_recovers_a_small_offset_from_the_guess():
     assert result.matching_ratio > 0.9
     with pytest.raises(ScanMatchError):
         refine_pose(reference[:5], current, np.zeros(3))
+
+
+def _pose_error(pose: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Translation [m] and heading [rad] errors of ``pose`` against ``truth``."""
+    error = relative(truth, pose)
+    return float(np.hypot(error[0], error[1])), abs(float(error[2]))
+
+
+def test_point_to_line_finds_the_pose_point_to_point_ends_short_of():
+    # two noisy scans of the room 2.3 m apart sample its walls at other places: point to point,
+    # a point between two of the other scan's points pulls along the wall as well, and kiss-icp
+    # stops once a step is below 1e-3 (a heading step of 0.06 degrees)
+    segs = room_segments()
+    ref_pose, cur_pose = np.array([3.0, 3.0, 0.0]), np.array([4.9, 1.7, 0.4])
+    truth = relative(ref_pose, cur_pose)
+    guess = truth + np.array([0.06, -0.04, 0.02])
+    errors = []
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        reference = raycast(segs, ref_pose, beams=1364, noise=0.01, rng=rng)
+        current = raycast(segs, cur_pose, beams=1364, noise=0.01, rng=rng)
+        normals = (surface_normals(reference), surface_normals(current))
+        point_to_point = refine_pose(reference, current, guess, voxel_pyramid=(0.25, 0.1))
+        line = align_point_to_line(
+            reference, normals[0], current, normals[1], point_to_point.transform, distance=0.1
+        )
+        errors.append(_pose_error(point_to_point.transform, truth) + _pose_error(line, truth))
+        polished = refine_pose(reference, current, guess, voxel_pyramid=(0.25, 0.1),
+                               point_to_line=True, normals=normals)
+        assert np.allclose(polished.transform, line)
+    p2p_m, p2p_rad, line_m, line_rad = np.mean(errors, axis=0)
+    assert line_rad < 0.5 * p2p_rad and line_m < p2p_m
+    assert np.max(errors, axis=0)[2] < 0.003 and np.max(errors, axis=0)[3] < math.radians(0.05)
+
+
+def test_point_to_line_leaves_a_corridors_length_where_it_was():
+    rng = np.random.default_rng(2)
+    segs = np.array([[-9.0, 1.0, 9.0, 1.0], [-9.0, -1.0, 9.0, -1.0]])
+    reference = raycast(segs, [0.0, 0.0, 0.0], beams=1364, noise=0.01, rng=rng)
+    current = raycast(segs, [0.5, 0.1, 0.05], beams=1364, noise=0.01, rng=rng)
+    start = np.array([0.8, 0.13, 0.06])  # 0.3 m too far along the corridor
+    pose = align_point_to_line(
+        reference, surface_normals(reference), current, surface_normals(current), start,
+        distance=0.1,
+    )
+    assert abs(pose[0] - start[0]) < 0.02  # nothing pins the length: it stays
+    assert abs(pose[1] - 0.1) < 0.005 and abs(pose[2] - 0.05) < math.radians(0.1)
 
 
 def thin_wall_segments() -> np.ndarray:

@@ -73,6 +73,7 @@ def test_overrides_are_read_into_the_config_int_accepted_for_float(ctx):
         ('refine.keyframe_spacing', 0.0),
         ('refine.rounds', 0),
         ('refine.workers', -1),
+        ('refine.voxel_pyramid', [0.25, -0.1]),
     ],
 )
 def test_invalid_value_is_refused_at_start_naming_it(ctx, name, value):
