@@ -50,9 +50,12 @@ from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.errors import ScanMatchError
 from frontier_tree_explorer.core.geometry import inverse, relative, relative_many, wrap_angle
 
-# Standard deviations of a pairwise match along a pinned direction [m] and of its heading [rad].
-MATCH_SIGMA_M = 0.02
-MATCH_SIGMA_RAD = 0.005
+# Standard deviations of a pairwise match along a pinned direction [m] and of its heading [rad]:
+# with point-to-line ICP (``match_pair``) the node matches of the hall's start 0 were 0.6 cm and
+# 0.033 degree off the truth (90th percentile); point to point (1.35 cm, 0.087 degree) these
+# were 2 cm and 0.005 rad
+MATCH_SIGMA_M = 0.01
+MATCH_SIGMA_RAD = 0.0025
 # Added to an actual edge's odometry standard deviations (its covariance can be near 0) [m], [rad].
 EDGE_FLOOR_M = 0.02
 EDGE_FLOOR_RAD = 0.005
