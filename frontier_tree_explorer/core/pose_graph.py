@@ -185,7 +185,7 @@ def match_pair(
     (``scan_matching.align_point_to_line``): point to point, the matches of the hall's nodes
     (start 0) were 0.28 cm (median) and 1.35 cm (90th percentile) off the truth, and the final
     map's walls a cell thicker where two scans disagreed by that much (coverage 0.9939);
-    with it 0.15 and 0.57 cm (0.9982). The pair's poses are within ``max_correction_m`` of each
+    with it 0.16 and 0.61 cm (0.9981). The pair's poses are within ``max_correction_m`` of each
     other, so the coarse levels of the loop closing's pyramid are not needed.
     """
     first, second = scans.features(i), scans.features(j)

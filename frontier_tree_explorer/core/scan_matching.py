@@ -579,8 +579,8 @@ def align_point_to_line(
     registers point to point only: two scans sample a wall at different places, and a point
     that lies between two of the other scan's points pulls along the wall as well as onto it.
     On the hall's refinement (start 0) the matches between nodes were 0.28 cm (median) and
-    1.35 cm (90th percentile) off the truth after the kiss-icp pyramid, 0.15 and 0.57 cm after
-    this; their headings 0.031 and 0.087 degrees, then 0.010 and 0.034. Both normals are
+    1.35 cm (90th percentile) off the truth after the kiss-icp pyramid, 0.16 and 0.61 cm after
+    this; their headings 0.031 and 0.087 degrees, then 0.010 and 0.033. Both normals are
     ``surface_normals``; a reference point without a defined normal is not used.
     """
     ref_vectors, ref_defined = reference_normals
