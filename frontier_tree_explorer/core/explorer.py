@@ -425,7 +425,9 @@ class Explorer:
         arrival and the keyframes' odometry links join them. On the hall (start 3) the nodes
         alone left the final map 9 cm (median) off the truth, the matches between nodes 8-10 m
         apart holding whole wings in place; with keyframes, 4 cm. ``refine.rounds`` times: the
-        pairs matched again from the last round's poses, solved again from the IEKF's.
+        pairs matched again from the last round's poses, and the graph solved again from them:
+        solved from the IEKF's poses instead, lab_a start 8 (IEKF nodes up to 1.3 m off, the
+        first round's 1 cm) fell into a wrong minimum in the second round (0.5 m off).
         """
         cfg = self.config
         if not cfg.refine.enabled or self.tree.root is None:
@@ -470,7 +472,7 @@ class Explorer:
                     workers=workers,
                 )
                 refined, dropped = pose_graph.solve(
-                    everything, matches, tree_edges, self.tree.root
+                    refined, matches, tree_edges, self.tree.root
                 )
         self._refined = {n: refined[n] for n in nodes}
         # a keyframe no match placed is drawn nowhere: odometry alone (the ROS node keeps them

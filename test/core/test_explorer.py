@@ -247,19 +247,20 @@ def test_a_keyframe_that_no_match_places_is_left_out_of_the_final_map() -> None:
     assert not np.array_equal(drawn, explorer.render_map(poses=wrong_too).states())
 
 
-def test_each_refinement_round_matches_from_the_last_rounds_poses(monkeypatch) -> None:
+def test_each_refinement_round_matches_and_solves_from_the_last_rounds_poses(monkeypatch) -> None:
     from frontier_tree_explorer.core import pose_graph
 
     room, free_ends = _open_room()
-    calls, solved = [], []
+    calls, solved, starts = [], [], []
     match, solve = pose_graph.match_constraints, pose_graph.solve
 
     def recording_match(poses, *args, **kwargs):
         calls.append({n: np.array(p) for n, p in poses.items()})
         return match(poses, *args, **kwargs)
 
-    def recording_solve(*args, **kwargs):
-        out = solve(*args, **kwargs)
+    def recording_solve(poses, *args, **kwargs):
+        starts.append({n: np.array(p) for n, p in poses.items()})
+        out = solve(poses, *args, **kwargs)
         solved.append(out[0])
         return out
 
@@ -268,6 +269,7 @@ def test_each_refinement_round_matches_from_the_last_rounds_poses(monkeypatch) -
     for rounds in (1, 3):
         calls.clear()
         solved.clear()
+        starts.clear()
         explorer = Explorer(ExplorerConfig().replace(refine__rounds=rounds))
         explorer.step(Observation(room, free_ends, np.zeros(3)))
         for x in (0.5, 1.0, 1.5):  # odometry 2 cm short of where each scan was taken
@@ -276,6 +278,8 @@ def test_each_refinement_round_matches_from_the_last_rounds_poses(monkeypatch) -
         explorer.finish_map()
         assert len(calls) == len(solved) == rounds
         for before, after in zip(solved, calls[1:], strict=False):
+            assert all(np.array_equal(before[n], after[n]) for n in after)
+        for before, after in zip(solved, starts[1:], strict=False):
             assert all(np.array_equal(before[n], after[n]) for n in after)
     assert calls[1][-3][0] == pytest.approx(1.52, abs=0.01)  # the first round found the 2 cm
 
