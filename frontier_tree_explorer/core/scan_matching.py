@@ -584,7 +584,6 @@ def align_point_to_line(
     ``surface_normals``; a reference point without a defined normal is not used.
     """
     ref_vectors, ref_defined = reference_normals
-    cur_vectors, cur_defined = current_normals
     tree = tree_of(reference, reference_tree)
     pose = np.asarray(start, dtype=float).reshape(3).copy()
     for _ in range(LINE_ITERATIONS):
@@ -592,9 +591,8 @@ def align_point_to_line(
         dist, index = tree.query(moved, k=1, distance_upper_bound=distance)
         matched = np.flatnonzero(np.isfinite(dist))
         near = index[matched]
-        turned = cur_vectors[matched] @ rotation_matrix(pose[2]).T
-        keep = ref_defined[near] & (
-            (np.einsum('ki,ki->k', ref_vectors[near], turned) > 0.0) | ~cur_defined[matched]
+        keep = ref_defined[near] & same_face(
+            reference_normals, near, current_normals, matched, pose
         )
         if np.count_nonzero(keep) < MIN_POINTS:
             break
