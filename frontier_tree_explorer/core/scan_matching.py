@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core.errors import ScanMatchError
 from frontier_tree_explorer.core.geometry import (
+    compose,
     inverse,
     rotation_matrix,
     transform_points,
@@ -604,11 +605,7 @@ def align_point_to_line(
         hessian = jacobian.T @ (jacobian * weight[:, None])
         hessian += LINE_DAMPING * np.trace(hessian) / 3.0 * np.eye(3)
         step = -np.linalg.solve(hessian, jacobian.T @ (weight * residual))
-        c, s = np.cos(step[2]), np.sin(step[2])
-        pose = np.array([
-            c * pose[0] - s * pose[1] + step[0], s * pose[0] + c * pose[1] + step[1],
-            wrap_angle(pose[2] + step[2]),
-        ])
+        pose = compose(step, pose)  # the small motion applied in the reference frame
         if np.hypot(step[0], step[1]) < LINE_STEP_M and abs(step[2]) < LINE_STEP_RAD:
             break
     return pose
