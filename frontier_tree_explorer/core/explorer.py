@@ -462,14 +462,16 @@ class Explorer:
         settings = pose_graph.MatchSettings(cfg.refine, cfg.loop_closing.correspondence_distance)
         refined = everything
         processes = pose_graph.worker_count(cfg.refine.workers)
+        memory = pose_graph.MatchMemory()
         with pose_graph.MatchWorkers(scans, settings, processes) as workers:
             for _ in range(cfg.refine.rounds):
                 # each round's ICP starts from the last round's poses: from the IEKF's, ICP
-                # stopped a degree short on pairs 1-2 degrees off (hall start 0, nodes 0-4)
+                # stopped a degree short on pairs 1-2 degrees off (hall start 0, nodes 0-4);
+                # the pairs the last solve left where their match put them keep it
                 matches = pose_graph.match_constraints(
                     refined, scans, cfg.refine,
                     correspondence_distance=settings.correspondence_distance, pairs=pairs,
-                    workers=workers,
+                    workers=workers, memory=memory,
                 )
                 refined, dropped = pose_graph.solve(
                     refined, matches, tree_edges, self.tree.root

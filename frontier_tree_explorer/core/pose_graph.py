@@ -70,6 +70,9 @@ OUTLIER_SIGMAS = 5.0
 # about 1500 per round); the pairs go to the processes in this many parts per process
 MIN_PARALLEL_PAIRS = 200
 CHUNKS_PER_PROCESS = 4
+# ``MatchMemory``: a pair whose relative pose moved less than this share of a match's standard
+# deviations since its last match keeps that match (or its rejection)
+KEEP_SHARE = 0.5
 
 LOG = logging.getLogger(__name__)
 
@@ -141,6 +144,7 @@ def match_constraints(
     correspondence_distance: float = 0.1,
     pairs: Sequence[tuple[int, int]] | None = None,
     workers: MatchWorkers | None = None,
+    memory: MatchMemory | None = None,
 ) -> list[Constraint]:
     """Match ``pairs`` of scans (every two closer than ``max_pair_distance`` when None).
 
@@ -154,7 +158,9 @@ def match_constraints(
     degrees off) and the matches passed on the points of the two faces; room_with_corner start
     2 kept its final map 8.6 cm off the truth (coverage 0.969), 1.4 cm with faces (0.990).
     ``workers`` (made for the same scans and settings, else ``ValueError``) match the pairs in
-    other processes; the constraints are the same.
+    other processes; the constraints are the same. ``memory`` (one per refinement) keeps each
+    pair's match and hands back the ones still valid (``MatchMemory``) instead of matching them
+    again.
     """
     scans = clouds if isinstance(clouds, ScanSet) else ScanSet(clouds, free_endpoints)
     ids = sorted(n for n in poses if n in scans.clouds and len(scans.clouds[n]) >= 10)
@@ -169,10 +175,70 @@ def match_constraints(
     if workers is not None and (workers.settings != settings or workers.scans is not scans):
         msg = f'match workers made for other scans or settings ({workers.settings}): {settings}'
         raise ValueError(msg)
-    found = workers.match(jobs) if workers is not None else None
+    kept = memory.recall(jobs) if memory is not None else [None] * len(jobs)
+    todo = [job for job, known in zip(jobs, kept, strict=True) if known is None]
+    found = workers.match(todo) if workers is not None else None
     if found is None:
-        found = [match_pair(scans, i, j, guess, settings) for i, j, guess in jobs]
-    return [c for c in found if c is not None]
+        found = [match_pair(scans, i, j, guess, settings) for i, j, guess in todo]
+    if memory is not None:
+        memory.remember(todo, found)
+    matched = iter(found)
+    results = [next(matched) if known is None else known.constraint for known in kept]
+    return [c for c in results if c is not None]
+
+
+@dataclasses.dataclass(frozen=True)
+class PairMatch:
+    """What matching a pair found: the relative pose (3,) ICP started from and the accepted
+    constraint, or None when the match was rejected."""
+
+    guess: NDArray[np.float64]
+    constraint: Constraint | None
+
+
+class MatchMemory:
+    """Each pair's last match in a refinement, kept while the pair's relative pose stays put.
+
+    A round after the first (``refine.rounds``) starts each pair's ICP from the poses the last
+    round's solve found. Most pairs' solved relative pose lies where their last match put it,
+    and ICP from its own result finds it again: on the hall (start 0) 987 of 1261 accepted
+    pairs started within 5 mm and 0.03 degree of their first match, and the second round moved
+    those by 0.12 mm (median). Such a pair keeps its match: one whose relative pose moved less
+    than ``KEEP_SHARE`` of a match's standard deviations (``MATCH_SIGMA_M``,
+    ``MATCH_SIGMA_RAD``) from the accepted match, or, for a rejected pair, from the guess it
+    was rejected from. The rest, the pairs the solve moved, are matched again.
+    """
+
+    def __init__(self) -> None:
+        self._last: dict[tuple[int, int], PairMatch] = {}
+
+    def recall(
+        self, jobs: Sequence[tuple[int, int, NDArray[np.float64]]]
+    ) -> list[PairMatch | None]:
+        """For each ``(i, j, guess)`` job the last match if it still holds, else None."""
+        return [self._holding(i, j, guess) for i, j, guess in jobs]
+
+    def remember(
+        self,
+        jobs: Sequence[tuple[int, int, NDArray[np.float64]]],
+        found: Sequence[Constraint | None],
+    ) -> None:
+        """Keep what matching each ``(i, j, guess)`` job found."""
+        for (i, j, guess), constraint in zip(jobs, found, strict=True):
+            self._last[(i, j)] = PairMatch(np.asarray(guess, dtype=float), constraint)
+
+    def _holding(self, i: int, j: int, guess: NDArray[np.float64]) -> PairMatch | None:
+        last = self._last.get((i, j))
+        if last is None:
+            return None
+        anchor = last.guess if last.constraint is None else last.constraint.z
+        moved = relative(anchor, guess)
+        if (
+            np.hypot(moved[0], moved[1]) < KEEP_SHARE * MATCH_SIGMA_M
+            and abs(moved[2]) < KEEP_SHARE * MATCH_SIGMA_RAD
+        ):
+            return last
+        return None
 
 
 def match_pair(

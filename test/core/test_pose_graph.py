@@ -12,6 +12,7 @@ from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.geometry import compose, relative
 from frontier_tree_explorer.core.pose_graph import (
     Constraint,
+    MatchMemory,
     MatchSettings,
     MatchWorkers,
     ScanSet,
@@ -117,6 +118,45 @@ def test_matching_in_other_processes_finds_the_same_constraints_in_every_round()
         # a second round: the same processes, new guesses
         again = match_constraints(truth, scans, _WIDE, workers=workers)
         _same_constraints(again, match_constraints(truth, scans, _WIDE))
+
+
+def test_a_match_memory_keeps_the_pairs_that_stayed_and_matches_the_moved_ones_again(
+    monkeypatch,
+):
+    truth = _in_root(TRUE_POSES)
+    scans = ScanSet(_clouds(_room(), TRUE_POSES))
+    start = _perturbed(truth, np.random.default_rng(3))
+    matched = []
+    match_pair = pose_graph.match_pair
+
+    def counting(scans, i, j, guess, settings):
+        matched.append((i, j))
+        return match_pair(scans, i, j, guess, settings)
+
+    monkeypatch.setattr(pose_graph, 'match_pair', counting)
+    memory = MatchMemory()
+    first = match_constraints(start, scans, _WIDE, memory=memory)
+    accepted = {(c.i, c.j): c for c in first}
+    rejected = sorted(set(matched) - set(accepted))
+    assert len(accepted) >= 8 and rejected
+    # from the true poses every accepted pair lies where its match (mm off) put it: kept; the
+    # rejected pairs' guesses moved by the perturbation (cm): matched again
+    matched.clear()
+    second = match_constraints(truth, scans, _WIDE, memory=memory)
+    assert sorted(matched) == rejected
+    for c in second:
+        if (c.i, c.j) in accepted:
+            np.testing.assert_array_equal(c.z, accepted[(c.i, c.j)].z)
+    # node 5 moved 5 cm: its pairs, and only they, are matched again, as without a memory
+    moved = {n: compose(p, [0.0, 0.05, 0.0]) if n == 5 else p for n, p in truth.items()}
+    matched.clear()
+    third = match_constraints(moved, scans, _WIDE, memory=memory)
+    assert matched and all(5 in pair for pair in matched)
+    assert sorted(matched) == sorted(
+        (i, j) for i, j in close_pairs(moved, _WIDE.max_pair_distance) if 5 in (i, j))
+    fresh = match_constraints(moved, scans, _WIDE)
+    _same_constraints([c for c in third if 5 in (c.i, c.j)],
+                      [c for c in fresh if 5 in (c.i, c.j)])
 
 
 def test_matching_falls_back_to_this_process_when_the_processes_cannot_start(
