@@ -155,11 +155,9 @@ class LocalGrid:
         sv = ov + t0[keep] * dv[keep]
         eu = ou + t1[keep] * du[keep]
         ev = ov + t1[keep] * dv[keep]
-        excl_end = occupied[keep]  # a hit's end cell is not cleared
-        end_flat = end_row[keep] * cols + end_col[keep]
-        free_cells = _traverse(su, sv, eu, ev, rows, cols, np.where(excl_end, end_flat, -1))
+        free_cells = _traverse(su, sv, eu, ev, rows, cols)
         occ_cells = (end_row * cols + end_col)[occupied]
-        if occ_cells.size:
+        if occ_cells.size:  # a hit's end cell, and any other hit of the scan, is not cleared
             hit = np.zeros(rows * cols, dtype=bool)
             hit[occ_cells] = True
             free_cells = free_cells[~hit[free_cells]]
@@ -171,8 +169,9 @@ class LocalGrid:
         np.add.at(flat_grid, occ_cells, flat_grid.dtype.type(log_odds_occupied))
         # clamp the touched cells only: on the hall's 600 x 800 lattice a whole-grid clip took
         # 0.15 ms a scan, a quarter of a second in a run's scoring and final map
-        touched = np.concatenate([free_cells, occ_cells])
-        flat_grid[touched] = np.clip(flat_grid[touched], log_odds_min, log_odds_max)
+        if np.isfinite(log_odds_min) or np.isfinite(log_odds_max):
+            touched = np.concatenate([free_cells, occ_cells])
+            flat_grid[touched] = np.clip(flat_grid[touched], log_odds_min, log_odds_max)
         self.log_odds = flat_grid.reshape(rows, cols)
 
     @classmethod
@@ -460,81 +459,88 @@ def _clip_segments(
 def _traverse(
     su: NDArray[np.float64], sv: NDArray[np.float64],
     eu: NDArray[np.float64], ev: NDArray[np.float64],
-    rows: int, cols: int, exclude: NDArray[np.int64],
-) -> NDArray[np.int64]:
+    rows: int, cols: int,
+) -> NDArray[np.intp]:
     """Return the flat indices of the cells that segments ``s -> e`` cross, each once per segment.
 
     ``s``, ``e`` are in continuous cell coordinates (``u`` along columns, ``v`` along rows) inside
-    ``[0, cols] x [0, rows]``; ``exclude`` (one flat index per segment, or -1) is left out of
-    its segment. Written here rather than sampling the beams: walking the major axis one column
-    (or row) at a time, a segment whose slope is at most 1 covers at most two cells per column,
-    namely those holding its minor coordinate where it enters and leaves the column. That is
-    exact (no cell clipped at a corner is missed) and needs fewer array elements (about 0.8 per
-    cell crossed) than sampling at half a cell, all in numpy with ragged per-beam runs.
+    ``[0, cols] x [0, rows]``. Written here rather than sampling the beams: walking the major
+    axis one column (or row) at a time, a segment whose slope is at most 1 covers at most two
+    cells per column, namely those holding its minor coordinate where it enters and leaves the
+    column. That is exact (no cell clipped at a corner is missed) and needs fewer array elements
+    (about 0.8 per cell crossed) than sampling at half a cell, all in numpy with ragged per-beam
+    runs. The segments walking along columns and those walking along rows go separately, so
+    that a run's strides are numbers, not arrays.
     """
     if su.size == 0:
         return np.empty(0, dtype=np.int64)
-    du, dv = eu - su, ev - sv
-    xmajor = np.abs(du) >= np.abs(dv)
-    a_s, a_e = np.where(xmajor, su, sv), np.where(xmajor, eu, ev)
-    b_s, b_e = np.where(xmajor, sv, su), np.where(xmajor, ev, eu)
-    n_a = np.where(xmajor, cols, rows)
-    n_b = np.where(xmajor, rows, cols)
-    da, db = a_e - a_s, b_e - b_s
-    slope = np.divide(db, da, out=np.zeros_like(db), where=da != 0.0)
-    step = np.where(da >= 0.0, 1, -1)
-    c0 = np.minimum(np.floor(a_s).astype(np.int64), n_a - 1)
-    c1 = np.minimum(np.floor(a_e).astype(np.int64), n_a - 1)
-    m = np.abs(c1 - c0)  # major-axis cells after the first
-    counts = m + 2  # minor coordinate at the start, the m boundaries crossed, the end
-    per_beam = (
-        counts, step, c0, a_s, b_s, b_e, slope, n_b,
-        np.where(xmajor, cols, 1), np.where(xmajor, 1, cols), exclude,
-    )
-    # runs of whole beams of about _CHUNK elements: small temporaries are reused by the
-    # allocator instead of being mapped afresh (page faults doubled the time on one 2 x 682 scan)
-    ends = np.cumsum(counts)
-    bounds = np.searchsorted(ends, np.arange(_CHUNK, int(ends[-1]), _CHUNK), side='left') + 1
-    bounds = np.unique(np.concatenate([[0], bounds, [counts.size]]))
-    parts = [
-        _traverse_run(*(v[i:j] for v in per_beam))
-        for i, j in zip(bounds[:-1], bounds[1:], strict=True)
-    ]
-    return np.concatenate(parts)
+    index = np.int32 if rows * cols < 2**31 else np.int64
+    xmajor = np.abs(eu - su) >= np.abs(ev - sv)
+    parts = []
+    for along_cols in (True, False):
+        group = xmajor if along_cols else ~xmajor
+        if not group.any():
+            continue
+        a_s, a_e, b_s, b_e = (su, eu, sv, ev) if along_cols else (sv, ev, su, eu)
+        a_s, a_e, b_s, b_e = a_s[group], a_e[group], b_s[group], b_e[group]
+        n_a, n_b = (cols, rows) if along_cols else (rows, cols)
+        strides = (cols, 1) if along_cols else (1, cols)  # flat index per minor, major cell
+        da, db = a_e - a_s, b_e - b_s
+        slope = np.divide(db, da, out=np.zeros_like(db), where=da != 0.0)
+        step = np.where(da >= 0.0, 1, -1).astype(index)
+        c0 = np.minimum(np.floor(a_s).astype(index), n_a - 1)
+        c1 = np.minimum(np.floor(a_e).astype(index), n_a - 1)
+        # minor coordinate at the start, the |c1 - c0| boundaries crossed, the end
+        counts = np.abs(c1 - c0) + 2
+        per_beam = (counts, step, c0, a_s, b_s, b_e, slope)
+        # runs of whole beams of about _CHUNK elements: small temporaries are reused by the
+        # allocator instead of being mapped afresh (page faults doubled the time on one 2 x 682
+        # scan)
+        ends = np.cumsum(counts)
+        bounds = np.searchsorted(ends, np.arange(_CHUNK, int(ends[-1]), _CHUNK), side='left') + 1
+        bounds = np.unique(np.concatenate([[0], bounds, [counts.size]]))
+        parts += [
+            _traverse_run(*(v[i:j] for v in per_beam), n_b, strides)
+            for i, j in zip(bounds[:-1], bounds[1:], strict=True)
+        ]
+    return np.concatenate(parts).astype(np.intp, copy=False)  # ufunc.at is slower on int32
 
 
 _CHUNK = 32768  # array elements per run of beams in _traverse
 
 
 def _traverse_run(
-    counts: NDArray[np.int64], step: NDArray[np.int64], c0: NDArray[np.int64],
+    counts: NDArray[np.integer], step: NDArray[np.integer], c0: NDArray[np.integer],
     a_s: NDArray[np.float64], b_s: NDArray[np.float64], b_e: NDArray[np.float64],
-    slope: NDArray[np.float64], n_b: NDArray[np.int64], mult_minor_b: NDArray[np.int64],
-    mult_major_b: NDArray[np.int64], exclude: NDArray[np.int64],
-) -> NDArray[np.int64]:
-    """Return the crossed cells of some segments (``_traverse``'s per-beam values)."""
+    slope: NDArray[np.float64], n_b: int, strides: tuple[int, int],
+) -> NDArray[np.integer]:
+    """Return the crossed cells of some segments walking the same axis (``_traverse``'s values).
+
+    ``n_b`` is the number of cells along the minor axis, ``strides`` the flat index step of a
+    minor and of a major cell.
+    """
     total = int(counts.sum())
     starts = np.cumsum(counts) - counts
     last = starts + counts - 1
-    k = np.arange(total) - np.repeat(starts, counts)
-    step_r = np.repeat(step, counts)
+    k = np.arange(total, dtype=c0.dtype) - np.repeat(starts.astype(c0.dtype), counts)
+    step_k = np.repeat(step, counts) * k
     # boundary k (1..m) between major cells k-1 and k lies at c0 + k (forward) or c0 - k + 1
-    a_k = np.repeat(c0 + (step < 0), counts) + step_r * k
+    a_k = np.repeat(c0 + (step < 0), counts) + step_k
     b_k = a_k - np.repeat(a_s, counts)
     b_k *= np.repeat(slope, counts)
     b_k += np.repeat(b_s, counts)
     b_k[starts] = b_s
     b_k[last] = b_e
-    minor = np.minimum(np.maximum(np.floor(b_k), 0.0), np.repeat(n_b - 1, counts))
-    minor = minor.astype(np.int64)
-    major = np.repeat(c0, counts) + step_r * k  # major cell of the pair (k, k + 1), k <= m
-    mult_minor = np.repeat(mult_minor_b, counts)
-    base = (major * np.repeat(mult_major_b, counts))[:-1]
-    enter = base + (minor * mult_minor)[:-1]  # cell where the segment enters major cell k
-    leave = base + minor[1:] * mult_minor[:-1]  # cell where it leaves it
+    np.floor(b_k, out=b_k)
+    np.clip(b_k, 0.0, n_b - 1, out=b_k)
+    minor = b_k.astype(c0.dtype)
+    minor *= strides[0]
+    # the major cell of the pair (k, k + 1), k <= m, at its flat index
+    base = (np.repeat(c0, counts) + step_k)[:-1]
+    base *= strides[1]
+    enter = base + minor[:-1]  # cell where the segment enters major cell k
+    leave = base + minor[1:]  # cell where it leaves it
     valid = np.ones(total - 1, dtype=bool)
     valid[last[:-1]] = False  # the pair (last of one segment, first of the next)
-    excl = np.repeat(exclude, counts)[:-1]
-    keep_enter = valid & (enter != excl)
-    keep_leave = valid & (leave != enter) & (leave != excl)
-    return np.concatenate([np.compress(keep_enter, enter), np.compress(keep_leave, leave)])
+    keep_leave = valid & (leave != enter)
+    return np.concatenate([np.compress(valid, enter), np.compress(keep_leave, leave)])

@@ -113,13 +113,13 @@ def test_traverse_is_exact(segments):
     rows, cols = 9, 12
     seg = np.array(segments)
     su, eu, sv, ev = seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3]
-    cells = _traverse(su, sv, eu, ev, rows, cols, np.full(len(seg), -1))
+    cells = _traverse(su, sv, eu, ev, rows, cols)
     counts = np.bincount(cells, minlength=rows * cols)
     want = np.zeros(rows * cols, int)
     for i in range(len(seg)):
         ref = reference_cells(np.array([su[i], sv[i]]), np.array([eu[i], ev[i]]), rows, cols)
-        mine = set(_traverse(su[i:i + 1], sv[i:i + 1], eu[i:i + 1], ev[i:i + 1], rows, cols,
-                             np.array([-1])).tolist())
+        mine = set(_traverse(su[i:i + 1], sv[i:i + 1], eu[i:i + 1], ev[i:i + 1], rows,
+                             cols).tolist())
         assert ref <= mine  # every cell the segment visits
         # and nothing else than cells the segment touches (at most a corner point extra)
         for cell in mine - ref:
