@@ -214,6 +214,11 @@ class Explorer:
                 select_bfs, fallback=self.config.explore.bfs_fallback
             )
         self._nearest = _NearestFrontier(self.config) if self._strategy is None else None
+        refine = self.config.refine
+        parallel = pose_graph.worker_count(refine.workers) > 1
+        if self._nearest is None and refine.enabled and parallel:
+            # the final map's matching processes then start at once (``MatchWorkers``)
+            pose_graph.start_process_server()
 
     # ------------------------------------------------------------------ public API
 

@@ -31,6 +31,7 @@ import contextlib
 import dataclasses
 import logging
 import multiprocessing
+import multiprocessing.forkserver
 import os
 import pickle
 import sys
@@ -286,11 +287,11 @@ class MatchWorkers:
 
     Each pair's match is independent of the others, so the constraints come back in pair order
     exactly as one process finds them. ICP (kiss-icp) holds Python's lock, so threads would not
-    help; the processes (``spawn``: safe beside the ROS node's threads) start when first asked,
-    take the scans once, keep each scan's features for every round, and stop with ``close``
-    (or the ``with`` block). ``match`` returns None when the job is too small to be worth the
-    processes' start (about half a second), or when the processes cannot start or fail; the
-    caller then matches in its own process.
+    help; the processes (``_worker_context``) start when first asked, take the scans once,
+    keep each scan's features for every round, and stop with ``close`` (or the ``with``
+    block). ``match`` returns None when the job is too small to be worth the processes' start
+    (about half a second), or when the processes cannot start or fail; the caller then matches
+    in its own process.
     """
 
     def __init__(
@@ -343,7 +344,7 @@ class MatchWorkers:
             pickle.dump((self._scans.clouds, self._scans.free_endpoints), out,
                         protocol=pickle.HIGHEST_PROTOCOL)
         return concurrent.futures.ProcessPoolExecutor(
-            max_workers=self._processes, mp_context=multiprocessing.get_context('spawn'),
+            max_workers=self._processes, mp_context=_worker_context(),
             initializer=_start_worker, initargs=(str(path), self._settings),
         )
 
@@ -395,6 +396,31 @@ def _main_script_hidden() -> Iterator[None]:
     finally:
         if main is not None:
             sys.modules['__main__'] = main
+
+
+def _worker_context() -> multiprocessing.context.BaseContext:
+    """How the processes start: forked from a server process that has imported this module
+    (``forkserver``, where there is one), else ``spawn``; both safe beside the ROS node's
+    threads."""
+    if 'forkserver' not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context('spawn')
+    context = multiprocessing.get_context('forkserver')
+    context.set_forkserver_preload([__name__])
+    return context
+
+
+def start_process_server() -> None:
+    """Start the server the refinement's processes fork from (``MatchWorkers``), in the
+    background, so that they start at once when the exploration ends.
+
+    A process started by ``spawn`` imports numpy, scipy and kiss-icp before it matches (0.6 s,
+    a tenth of the hall's refinement); forked from the server, which has imported them while
+    the robot explored, it starts at once. Does nothing where there is no ``forkserver``.
+    """
+    context = _worker_context()
+    if context.get_start_method() == 'forkserver':
+        with _main_script_hidden():  # the server is given the main script's path to import
+            multiprocessing.forkserver.ensure_running()
 
 
 # A worker process's scans and settings (``_start_worker``).

@@ -112,6 +112,7 @@ def test_matching_in_other_processes_finds_the_same_constraints_in_every_round()
     start = _perturbed(truth, np.random.default_rng(3))
     here = match_constraints(start, scans, _WIDE)
     assert len(here) >= 8
+    pose_graph.start_process_server()  # as the explorer does: the processes fork from it
     with MatchWorkers(scans, MatchSettings(_WIDE), processes=2, min_pairs=1) as workers:
         _same_constraints(match_constraints(start, scans, _WIDE, workers=workers), here)
         assert workers.started  # matched in the processes, not here
