@@ -633,11 +633,13 @@ class Explorer:
     def _explained(
         self,
         transform: NDArray[np.float64],
-        reference: NDArray[np.float64],
+        reference_tree: cKDTree,
         cloud: NDArray[np.float64],
         known: tuple[LocalGrid, NDArray[np.bool_], NDArray[np.float64]],
     ) -> float:
         """Share of the scan's points on known map cells that lie on a map point (0 if few).
+
+        ``reference_tree`` is the cKDTree of the map's points.
 
         A scan taken on the edge of the map sees much that the map has not: counting those points
         (as eq. 3 would) rejects good matches exactly where drift is largest.
@@ -650,7 +652,7 @@ class Explorer:
         on_known[inside] = known_mask[cells[inside, 0], cells[inside, 1]]
         if on_known.sum() < MIN_KNOWN_SHARE * len(moved):
             return 0.0
-        dist, _ = cKDTree(reference).query(
+        dist, _ = reference_tree.query(
             moved[on_known], distance_upper_bound=self.config.loop_closing.correspondence_distance
         )
         return float(np.mean(np.isfinite(dist)))
@@ -975,19 +977,26 @@ class Explorer:
         else:
             min_ratio = lc.min_matching_ratio
             max_t, max_r = lc.max_translation_correction, lc.max_rotation_correction
+        reference = np.asarray(reference, dtype=float).reshape(-1, 2)
+        reference = reference[np.all(np.isfinite(reference), axis=1)]
+        tree = cKDTree(reference)  # one tree for ICP, the ratio and the pinned directions
+        both_clouds = known is None if faces is None else faces
         try:
-            matcher = sm.refine_pose if tracking else sm.match_scans
-            result = matcher(
-                reference, cloud, guess,
-                correspondence_distance=lc.correspondence_distance,
-                voxel_pyramid=lc.voxel_pyramid,
-                both_clouds=known is None if faces is None else faces,
-            )
+            if tracking:
+                result = sm.refine_pose(
+                    reference, cloud, guess, correspondence_distance=lc.correspondence_distance,
+                    voxel_pyramid=lc.voxel_pyramid, both_clouds=both_clouds, reference_tree=tree,
+                )
+            else:
+                result = sm.match_scans(
+                    reference, cloud, guess, correspondence_distance=lc.correspondence_distance,
+                    voxel_pyramid=lc.voxel_pyramid, both_clouds=both_clouds,
+                )
         except ScanMatchError as exc:
             LOG.info('scan matching failed: %s', exc)
             return None
         ratio = result.matching_ratio if known is None else self._explained(
-            result.transform, reference, cloud, known
+            result.transform, tree, cloud, known
         )
         if ratio < min_ratio:
             return None
@@ -1000,7 +1009,7 @@ class Explorer:
             return None
         pinned = constrained_correction(
             guess, np.asarray(result.transform, dtype=float), cloud, reference,
-            lc.correspondence_distance,
+            lc.correspondence_distance, reference_tree=tree,
         )
         return dataclasses.replace(result, transform=pinned, matching_ratio=ratio)
 
@@ -1720,6 +1729,8 @@ def constrained_correction(
     cloud: NDArray[np.float64],
     reference: NDArray[np.float64],
     distance: float,
+    *,
+    reference_tree: cKDTree | None = None,
 ) -> NDArray[np.float64]:
     """Apply a match's correction of ``est`` only along the directions the match pins down.
 
@@ -1729,9 +1740,11 @@ def constrained_correction(
     ``cloud`` that lies within ``distance`` of the ``reference`` at ``matched``
     (``overlap``): a corner that only the new scan sees pins nothing. The part along a
     direction with less than ``DEGENERATE_RATIO`` of the largest eigenvalue is dropped; the
-    heading correction is kept (walls pin the heading).
+    heading correction is kept (walls pin the heading). ``reference_tree``: the reference's
+    cKDTree if already built.
     """
-    info = sm.normal_information(cloud, mask=sm.overlap(reference, cloud, matched, distance))
+    seen = sm.overlap(reference, cloud, matched, distance, reference_tree=reference_tree)
+    info = sm.normal_information(cloud, mask=seen)
     vals, vecs = np.linalg.eigh(info)
     if vals[-1] <= 0:
         return est
