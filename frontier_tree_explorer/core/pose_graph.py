@@ -415,12 +415,17 @@ def start_process_server() -> None:
 
     A process started by ``spawn`` imports numpy, scipy and kiss-icp before it matches (0.6 s,
     a tenth of the hall's refinement); forked from the server, which has imported them while
-    the robot explored, it starts at once. Does nothing where there is no ``forkserver``.
+    the robot explored, it starts at once. Does nothing where there is no ``forkserver``; a
+    server that cannot start is logged, and ``MatchWorkers`` falls back as without it.
     """
     context = _worker_context()
-    if context.get_start_method() == 'forkserver':
+    if context.get_start_method() != 'forkserver':
+        return
+    try:
         with _main_script_hidden():  # the server is given the main script's path to import
             multiprocessing.forkserver.ensure_running()
+    except (OSError, RuntimeError) as exc:  # the processes then start (or fail) when asked
+        LOG.warning('the server of the matching processes did not start (%s)', exc)
 
 
 # A worker process's scans and settings (``_start_worker``).

@@ -178,6 +178,21 @@ def test_matching_falls_back_to_this_process_when_the_processes_cannot_start(
     assert 'no more processes' in caplog.text
 
 
+def test_a_process_server_that_cannot_start_is_logged_and_the_explorer_still_made(
+    monkeypatch, caplog
+):
+    from frontier_tree_explorer.core.config import ExplorerConfig
+    from frontier_tree_explorer.core.explorer import Explorer
+
+    def no_server():
+        raise OSError('no more processes')
+
+    monkeypatch.setattr(pose_graph.multiprocessing.forkserver, 'ensure_running', no_server)
+    with caplog.at_level(logging.WARNING):
+        Explorer(ExplorerConfig().replace(refine__workers=2))
+    assert 'no more processes' in caplog.text
+
+
 def test_a_small_job_is_matched_in_this_process():
     scans = ScanSet(_clouds(_room(), TRUE_POSES))
     workers = MatchWorkers(scans, MatchSettings(_WIDE), processes=2)  # min_pairs: 200
