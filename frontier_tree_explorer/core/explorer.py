@@ -977,8 +977,7 @@ class Explorer:
         else:
             min_ratio = lc.min_matching_ratio
             max_t, max_r = lc.max_translation_correction, lc.max_rotation_correction
-        reference = np.asarray(reference, dtype=float).reshape(-1, 2)
-        reference = reference[np.all(np.isfinite(reference), axis=1)]
+        reference = sm.finite_points(reference)
         tree = cKDTree(reference)  # one tree for ICP, the ratio and the pinned directions
         both_clouds = known is None if faces is None else faces
         try:

@@ -112,7 +112,8 @@ class ScanSet:
         clouds: Mapping[int, NDArray[np.float64]],
         free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
     ) -> None:
-        self.clouds = {n: _finite_points(c) for n, c in clouds.items()}
+        # finite only: the normals computed once must fit ICP's input
+        self.clouds = {n: sm.finite_points(c) for n, c in clouds.items()}
         self.free_endpoints = dict(free_endpoints or {})
         self._features: dict[int, ScanFeatures] = {}
 
@@ -509,12 +510,6 @@ def keyframe_pairs(
                 chosen.setdefault(key, None)
                 taken += 1
     return list(chosen)
-
-
-def _finite_points(cloud: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The finite rows of a ``(N, 2)`` cloud (the normals computed once must fit ICP's input)."""
-    points = np.asarray(cloud, dtype=float).reshape(-1, 2)
-    return points[np.all(np.isfinite(points), axis=1)]
 
 
 def _consistent(

@@ -389,12 +389,15 @@ def _rmse(
     return float(np.sqrt(np.mean(dist[good] ** 2))) if np.any(good) else math.nan
 
 
+def finite_points(cloud: ArrayLike) -> FloatArray:
+    """The finite rows of a cloud, as an ``(N, 2)`` array."""
+    points = np.asarray(cloud, dtype=float).reshape(-1, 2)
+    return points[np.all(np.isfinite(points), axis=1)]
+
+
 def _finite_clouds(reference: ArrayLike, current: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """The finite points of both clouds as ``(N, 2)`` arrays; ``ScanMatchError`` if too few."""
-    ref = np.asarray(reference, dtype=float).reshape(-1, 2)
-    cur = np.asarray(current, dtype=float).reshape(-1, 2)
-    ref = ref[np.all(np.isfinite(ref), axis=1)]
-    cur = cur[np.all(np.isfinite(cur), axis=1)]
+    ref, cur = finite_points(reference), finite_points(current)
     if len(ref) < MIN_POINTS or len(cur) < MIN_POINTS:
         msg = (
             f'cannot match clouds of {len(ref)} and {len(cur)} points: '
