@@ -171,6 +171,9 @@ def format_tree(times: dict[str, dict[int, float]]) -> list[str]:
                 'PASS' if at100 <= TARGET_MS_AT_100 else 'OVER'
             )
         sizes_t = sorted(t)
+        if len(sizes_t) < 2:  # one size: no growth to measure
+            lines.append(f'  {name}: one tree size, no growth exponent{verdict}')
+            continue
         tail = growth_exponent({k: t[k] for k in sizes_t[-2:]})
         growth = 'PASS' if tail <= 1.15 else 'OVER'  # 15 % slack for timer noise
         lines.append(

@@ -35,7 +35,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core import frontiers as fr
-from frontier_tree_explorer.core import planning, pose_graph
+from frontier_tree_explorer.core import planning, pose_graph, processes
 from frontier_tree_explorer.core import scan_matching as sm
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.errors import ScanMatchError
@@ -215,10 +215,10 @@ class Explorer:
             )
         self._nearest = _NearestFrontier(self.config) if self._strategy is None else None
         refine = self.config.refine
-        parallel = pose_graph.worker_count(refine.workers) > 1
+        parallel = processes.worker_count(refine.workers) > 1
         if self._nearest is None and refine.enabled and parallel:
             # the final map's matching processes then start at once (``MatchWorkers``)
-            pose_graph.start_process_server()
+            processes.start_process_server()
 
     # ------------------------------------------------------------------ public API
 
@@ -466,9 +466,9 @@ class Explorer:
         scans = pose_graph.ScanSet(clouds, free_ends)
         settings = pose_graph.MatchSettings(cfg.refine, cfg.loop_closing.correspondence_distance)
         refined = everything
-        processes = pose_graph.worker_count(cfg.refine.workers)
+        count = processes.worker_count(cfg.refine.workers)
         memory = pose_graph.MatchMemory()
-        with pose_graph.MatchWorkers(scans, settings, processes) as workers:
+        with pose_graph.MatchWorkers(scans, settings, count) as workers:
             for _ in range(cfg.refine.rounds):
                 # each round's ICP starts from the last round's poses: from the IEKF's, ICP
                 # stopped a degree short on pairs 1-2 degrees off (hall start 0, nodes 0-4);

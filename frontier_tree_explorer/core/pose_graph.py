@@ -27,17 +27,11 @@ corridor's length stays free), so a corridor match cannot pull nodes along the c
 from __future__ import annotations
 
 import concurrent.futures
-import contextlib
 import dataclasses
 import logging
-import multiprocessing
-import multiprocessing.forkserver
-import os
 import pickle
-import sys
 import tempfile
-import types
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +40,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
+from frontier_tree_explorer.core import processes
 from frontier_tree_explorer.core import scan_matching as sm
 from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.errors import ScanMatchError
@@ -288,7 +283,7 @@ class MatchWorkers:
 
     Each pair's match is independent of the others, so the constraints come back in pair order
     exactly as one process finds them. ICP (kiss-icp) holds Python's lock, so threads would not
-    help; the processes (``_worker_context``) start when first asked, take the scans once,
+    help; the processes (``processes.worker_context``) start when first asked, take the scans once,
     keep each scan's features for every round, and stop with ``close`` (or the ``with``
     block). ``match`` returns None when the job is too small to be worth the processes' start
     (about half a second), or when the processes cannot start or fail; the caller then matches
@@ -320,7 +315,7 @@ class MatchWorkers:
         try:
             if self._executor is None:
                 self._executor = self._start()
-            with _main_script_hidden():  # the processes start here, in map
+            with processes.main_script_hidden():  # the processes start here, in map
                 parts = self._executor.map(
                     _match_jobs, [jobs[k:k + chunk] for k in range(0, len(jobs), chunk)]
                 )
@@ -345,7 +340,7 @@ class MatchWorkers:
             pickle.dump((self._scans.clouds, self._scans.free_endpoints), out,
                         protocol=pickle.HIGHEST_PROTOCOL)
         return concurrent.futures.ProcessPoolExecutor(
-            max_workers=self._processes, mp_context=_worker_context(),
+            max_workers=self._processes, mp_context=processes.worker_context(),
             initializer=_start_worker, initargs=(str(path), self._settings),
         )
 
@@ -380,55 +375,6 @@ class MatchWorkers:
         self.close()
 
 
-@contextlib.contextmanager
-def _main_script_hidden() -> Iterator[None]:
-    """Start processes that do not run the caller's main script.
-
-    A ``spawn`` process imports the parent's ``__main__`` by its path or name, which runs a
-    script's top level again unless it is guarded by ``if __name__ == '__main__'``: a user's
-    plain script that explores would explore again in each process (it did, three times over,
-    until the processes refused to start processes themselves). The workers need nothing from
-    it (their functions live here), so while they start ``__main__`` is an empty module.
-    """
-    main = sys.modules.get('__main__')
-    sys.modules['__main__'] = types.ModuleType('__main__')
-    try:
-        yield
-    finally:
-        if main is not None:
-            sys.modules['__main__'] = main
-
-
-def _worker_context() -> multiprocessing.context.BaseContext:
-    """How the processes start: forked from a server process that has imported this module
-    (``forkserver``, where there is one), else ``spawn``; both safe beside the ROS node's
-    threads."""
-    if 'forkserver' not in multiprocessing.get_all_start_methods():
-        return multiprocessing.get_context('spawn')
-    context = multiprocessing.get_context('forkserver')
-    context.set_forkserver_preload([__name__])
-    return context
-
-
-def start_process_server() -> None:
-    """Start the server the refinement's processes fork from (``MatchWorkers``), in the
-    background, so that they start at once when the exploration ends.
-
-    A process started by ``spawn`` imports numpy, scipy and kiss-icp before it matches (0.6 s,
-    a tenth of the hall's refinement); forked from the server, which has imported them while
-    the robot explored, it starts at once. Does nothing where there is no ``forkserver``; a
-    server that cannot start is logged, and ``MatchWorkers`` falls back as without it.
-    """
-    context = _worker_context()
-    if context.get_start_method() != 'forkserver':
-        return
-    try:
-        with _main_script_hidden():  # the server is given the main script's path to import
-            multiprocessing.forkserver.ensure_running()
-    except (OSError, RuntimeError) as exc:  # the processes then start (or fail) when asked
-        LOG.warning('the server of the matching processes did not start (%s)', exc)
-
-
 # A worker process's scans and settings (``_start_worker``).
 _WORKER: dict[str, object] = {}
 
@@ -445,17 +391,6 @@ def _match_jobs(
 ) -> list[Constraint | None]:
     scans, settings = _WORKER['scans'], _WORKER['settings']
     return [match_pair(scans, i, j, guess, settings) for i, j, guess in jobs]
-
-
-def worker_count(requested: int) -> int:
-    """Processes for ``refine.workers``: ``requested``, or for 0 one per core this process may
-    use."""
-    if requested > 0:
-        return requested
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 def close_pairs(

@@ -16,14 +16,19 @@ is map accuracy, not exploration.
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 import dataclasses
+import functools
 import logging
+import multiprocessing
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from frontier_tree_explorer.core import processes
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import Decision, Explorer, Observation
 from frontier_tree_explorer.core.geometry import as_pose, relative, wrap_angle
@@ -61,9 +66,27 @@ class RunResult:
     start_pose: NDArray[np.float64]  # (3,) true start pose = the map frame in the world
     node_truth: dict[int, NDArray[np.float64]]  # visited node -> its true pose (3,) in the world
     scoring_time_s: float = 0.0  # of wall_time_s, spent scoring (mappable cells, coverage, IoU)
-    # coverage of the nodes' scans drawn at their true poses (module docstring); NaN for the
-    # nearest-frontier baseline, which keeps no nodes
-    true_pose_coverage: float = float('nan')
+    # what ``true_pose_coverage`` needs: the ground truth, the run's configuration, the cells
+    # coverage counts (``metrics.mappable_free``) and every node's and keyframe's true pose
+    ground_truth: GroundTruthMap | None = None
+    config: ExplorerConfig | None = None
+    mappable: NDArray[np.bool_] | None = None
+    scan_truth: dict[int, NDArray[np.float64]] = dataclasses.field(default_factory=dict)
+
+    @functools.cached_property
+    def true_pose_coverage(self) -> float:
+        """Coverage of the nodes' and keyframes' scans drawn at their true poses (module
+        docstring); NaN for the nearest-frontier baseline, which keeps no nodes.
+
+        A diagnostic (about a second on the hall map), so computed when first asked for, not
+        in ``wall_time_s``: the bench asks, ``frontier-tree-sim`` does not.
+        """
+        if self.ground_truth is None or self.config is None or self.mappable is None:
+            return float('nan')
+        return _true_pose_coverage(
+            self.explorer, self.config, self.ground_truth, self.start_pose, self.mappable,
+            self.scan_truth,
+        )
 
 
 def observe(sim: Simulator, config: ExplorerConfig) -> Observation:
@@ -93,9 +116,24 @@ def run_exploration(
     start = as_pose(start_pose)
     sim = Simulator(gt, config, start)
     explorer = Explorer(config)
-    scoring0 = time.perf_counter()
-    reachable = metrics.mappable_free(gt, start, config)
-    scoring = time.perf_counter() - scoring0
+    with _mappable_cells(gt, start, config) as mappable:
+        result = _explore(sim, explorer, config, gt, start, mappable, coverage_every, on_step)
+    result.summary['wall_time_s'] = time.perf_counter() - wall0
+    return result
+
+
+def _explore(
+    sim: Simulator,
+    explorer: Explorer,
+    config: ExplorerConfig,
+    gt: GroundTruthMap,
+    start: NDArray[np.float64],
+    mappable: Callable[[], NDArray[np.bool_]],
+    coverage_every: int,
+    on_step: Callable[[int, Decision], None] | None,
+) -> RunResult:
+    """``run_exploration``'s loop and scoring; ``mappable`` gives the cells coverage counts."""
+    scoring = 0.0
     true_path = [sim.true_pose[:2].copy()]
     true_at_step: dict[int, NDArray[np.float64]] = {}
     node_truth: dict[int, NDArray[np.float64]] = {}
@@ -115,7 +153,7 @@ def run_exploration(
         decision_ms.append(decision.decision_time_ms)
         if coverage_every and explorer.steps % coverage_every == 0:
             scoring0 = time.perf_counter()
-            curve.append((travel_m, _coverage(explorer, config, gt, start, reachable)))
+            curve.append((travel_m, _coverage(explorer, config, gt, start, mappable())))
             scoring += time.perf_counter() - scoring0
         if on_step is not None:
             on_step(explorer.steps, decision)
@@ -130,6 +168,7 @@ def run_exploration(
         if not reached:
             explorer.report_unreachable()
     scoring0 = time.perf_counter()
+    reachable = mappable()
     final_map = _scored_map(explorer, gt, start)
     final_coverage = _coverage_of(final_map, config, gt, reachable)
     if coverage_every:
@@ -158,14 +197,54 @@ def run_exploration(
         'decision_time_ms_median': float(np.median(decision_ms)) if decision_ms else 0.0,
         'sim_time_s': float(sim.time),
     }
-    true_coverage = _true_pose_coverage(
-        explorer, config, gt, start, reachable, node_truth | keyframe_truth
-    )
     scoring += time.perf_counter() - scoring0
-    summary['wall_time_s'] = time.perf_counter() - wall0
     return RunResult(
-        summary, explorer, np.array(true_path), curve, start, node_truth, scoring, true_coverage
+        summary, explorer, np.array(true_path), curve, start, node_truth, scoring,
+        ground_truth=gt, config=config, mappable=reachable,
+        scan_truth=node_truth | keyframe_truth,
     )
+
+
+@contextlib.contextmanager
+def _mappable_cells(
+    gt: GroundTruthMap, start: NDArray[np.float64], config: ExplorerConfig
+) -> Iterator[Callable[[], NDArray[np.bool_]]]:
+    """Yield a function returning ``metrics.mappable_free(gt, start, config)``.
+
+    Where the run may use more than one process (``refine.workers``, as the refinement's
+    matching does), the cells are computed in another process while the robot explores: 1.2 s
+    of the hall's scoring, which ran before the exploration on a core that then idled. Else,
+    or when that process cannot start or dies, they are computed here when asked for. An
+    error of the computation itself is raised as it would be here. The process is started by
+    ``spawn``, not forked from the refinement's server (``processes.worker_context``): that
+    server, started with the explorer a moment before, answers only once it has imported
+    numpy, scipy and kiss-icp, and this process waited 0.5 s for it.
+    """
+    executor: concurrent.futures.ProcessPoolExecutor | None = None
+    future: concurrent.futures.Future | None = None
+    if processes.worker_count(config.refine.workers) > 1:
+        try:
+            executor = concurrent.futures.ProcessPoolExecutor(
+                max_workers=1, mp_context=multiprocessing.get_context('spawn')
+            )
+            with processes.main_script_hidden():  # the process starts here
+                future = executor.submit(metrics.mappable_free, gt, start, config)
+        except (OSError, RuntimeError) as exc:
+            LOG.warning('scoring in another process did not start (%s); scoring here', exc)
+
+    def cells() -> NDArray[np.bool_]:
+        if future is not None:
+            try:
+                return future.result()
+            except (OSError, concurrent.futures.process.BrokenProcessPool) as exc:
+                LOG.warning('scoring in another process failed (%s); scoring here', exc)
+        return metrics.mappable_free(gt, start, config)
+
+    try:
+        yield functools.cache(cells)
+    finally:
+        if executor is not None:
+            executor.shutdown(cancel_futures=True)
 
 
 def _follow_with_tracking(

@@ -7,7 +7,7 @@ import logging
 import numpy as np
 from test_scan_matching import raycast, room_segments
 
-from frontier_tree_explorer.core import pose_graph
+from frontier_tree_explorer.core import pose_graph, processes
 from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.geometry import compose, relative
 from frontier_tree_explorer.core.pose_graph import (
@@ -112,7 +112,7 @@ def test_matching_in_other_processes_finds_the_same_constraints_in_every_round()
     start = _perturbed(truth, np.random.default_rng(3))
     here = match_constraints(start, scans, _WIDE)
     assert len(here) >= 8
-    pose_graph.start_process_server()  # as the explorer does: the processes fork from it
+    processes.start_process_server()  # as the explorer does: the processes fork from it
     with MatchWorkers(scans, MatchSettings(_WIDE), processes=2, min_pairs=1) as workers:
         _same_constraints(match_constraints(start, scans, _WIDE, workers=workers), here)
         assert workers.started  # matched in the processes, not here
@@ -187,7 +187,7 @@ def test_a_process_server_that_cannot_start_is_logged_and_the_explorer_still_mad
     def no_server():
         raise OSError('no more processes')
 
-    monkeypatch.setattr(pose_graph.multiprocessing.forkserver, 'ensure_running', no_server)
+    monkeypatch.setattr(processes.multiprocessing.forkserver, 'ensure_running', no_server)
     with caplog.at_level(logging.WARNING):
         Explorer(ExplorerConfig().replace(refine__workers=2))
     assert 'no more processes' in caplog.text

@@ -123,3 +123,39 @@ def test_a_robot_blocked_off_its_node_map_plans_from_the_map_it_stands_on() -> N
     assert summary['completed']
     assert summary['coverage'] > 0.95
     assert summary['unreachable_targets'] <= 2
+
+
+def test_the_mappable_cells_computed_in_another_process_are_the_ones_computed_here(
+    monkeypatch, caplog
+) -> None:
+    """``run_exploration`` scores on ``metrics.mappable_free``; with ``refine.workers`` > 1 it
+    is computed in another process while the robot explores, else (or when that process cannot
+    start) here."""
+    import concurrent.futures
+    import logging
+
+    from frontier_tree_explorer.sim import metrics, runner
+
+    gt = load_map('small_room')
+    config = ExplorerConfig().replace(refine__workers=2)
+    start = start_poses(gt, 10, config.robot.radius)[0]
+    here = metrics.mappable_free(gt, start, config)
+    with runner._mappable_cells(gt, start, config) as cells:
+        np.testing.assert_array_equal(cells(), here)
+    calls = []
+    monkeypatch.setattr(
+        metrics, 'mappable_free', lambda *args: calls.append(args) or here.copy()
+    )
+    with runner._mappable_cells(gt, start, config.replace(refine__workers=1)) as cells:
+        assert not calls  # asked for only when needed
+        np.testing.assert_array_equal(cells(), here)
+        cells()
+    assert len(calls) == 1  # once, here
+
+    def no_processes(*_args, **_kwargs):
+        raise OSError('no more processes')
+
+    monkeypatch.setattr(concurrent.futures, 'ProcessPoolExecutor', no_processes)
+    with caplog.at_level(logging.WARNING), runner._mappable_cells(gt, start, config) as cells:
+        np.testing.assert_array_equal(cells(), here)
+    assert 'no more processes' in caplog.text and len(calls) == 2
