@@ -41,8 +41,9 @@ point in its driving corridor (the path ahead) within ``node.collision_distance`
 after a few retries the robot observes from where it stands when it is near the goal, or reports
 the target unreachable, and the explorer is asked again. A watchdog sends zero velocity when the
 odometry or both scans are older than ``node.sensor_timeout``, when paused and on shutdown; one
-silent scanner is tolerated with a warning. All times are the node's clock (``use_sim_time``
-works).
+silent scanner is tolerated with a warning. Stopped (SIGINT, SIGTERM) before the exploration
+ended, the node saves the map so far as ``save_map`` does. All times are the node's clock
+(``use_sim_time`` works).
 """
 
 from __future__ import annotations
@@ -682,9 +683,27 @@ class ExplorerNode(Node):
         return response
 
     def shutdown_stop(self) -> None:
-        """Send zero velocity (on shutdown, while the context is still valid)."""
+        """On shutdown (SIGINT, SIGTERM), while the context is still valid: send zero velocity,
+        then save the map so far (``save_on_exit``)."""
         if self.context.ok():
             self.send_velocity(0.0, 0.0)
+        self.save_on_exit()
+
+    def save_on_exit(self) -> None:
+        """Save the outputs of an exploration that has begun but not ended into
+        ``node.output_dir``, as ``save_map`` does (``status.json`` then says it is not
+        complete): stopping the node mid-run keeps the map it made. A second interrupt while
+        it saves (the refinement of a large map takes seconds) skips the save, logged."""
+        if self._saved_final or not self.explorer.stats().get('steps', 0):
+            return
+        self.get_logger().info(
+            f'stopped in state {self.state!r} before the exploration ended: saving the map so '
+            'far (interrupt again to skip)'
+        )
+        try:
+            self._save_final()
+        except KeyboardInterrupt:
+            self.get_logger().warning('interrupted again: the map so far was not saved')
 
 
 def main(args=None) -> int:

@@ -8,7 +8,8 @@ mappable free space, ``sim.metrics.coverage``, read at the ground truth's cell c
 writes ``OUT/summary.json`` next to the map
 (``map.pgm``/``map.yaml``), ``tree.json``, ``map.png`` and both nodes' logs; prints one line;
 and stops both processes. Exits 0 when exploration completed and the map was saved, 1 on a
-timeout or any failure.
+timeout or any failure; then the explorer, stopped before the end, saves the map so far, and
+that map is scored and written as well.
 
     frontier-tree-demo [--map small_room] [--out out/demo] [--timeout 300]
                        [--real-time-factor 3] [--start-index 0] [--params FILE]
@@ -226,19 +227,21 @@ def run_demo(args: argparse.Namespace) -> int:
             summary['map_saved'] = ok and (out / 'map.yaml').exists()
             if not summary['map_saved']:
                 summary['failure'] = f'save_map failed: {message}'
-        if (out / 'map.yaml').exists():
+    finally:
+        if watcher is not None:
+            watcher.close()
+        # stopped before the end (a timeout, a failure), the explorer saves the map so far
+        summary['explorer_exit_code'] = _stop(explorer)
+        summary['fake_robot_exit_code'] = _stop(robot)
+        for f in logs:
+            f.close()
+        summary['map_saved'] = (out / 'map.yaml').exists()
+        if summary['map_saved']:
             try:
                 summary.update(score(out, args.map, start_pose, config.robot.radius))
             except (FrontierTreeError, OSError, ValueError) as exc:
                 summary['failure'] = f'scoring the saved map failed: {exc}'
         code = 0 if summary['complete'] and summary['map_saved'] and not summary['failure'] else 1
-    finally:
-        if watcher is not None:
-            watcher.close()
-        summary['explorer_exit_code'] = _stop(explorer)
-        summary['fake_robot_exit_code'] = _stop(robot)
-        for f in logs:
-            f.close()
         summary['wall_time_s'] = time.monotonic() - wall0
         summary['outputs'] = sorted(p.name for p in out.iterdir())
         (out / 'summary.json').write_text(json.dumps(summary, indent=1))

@@ -285,3 +285,45 @@ def test_driving_keeps_a_scan_for_the_final_map_every_2_m(setup):
     robot.pose = [3.0, 0.0, 0.0]
     assert not _spin_until(ex, lambda: len(explorer.keyframes) > 1, max_s=1.0)
     assert node.status()['keyframes'] == 1
+
+
+def test_stopped_mid_run_the_node_saves_the_map_so_far(ctx, tmp_path):
+    import json
+
+    out = tmp_path / 'run'
+    node = ExplorerNode(
+        context=ctx, explorer_factory=StandInExplorer,
+        parameter_overrides=[Parameter('node.output_dir', value=str(out))],
+    )
+    robot = Robot(ctx, Twist)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(robot.node)
+    try:
+        assert _spin_until(ex, lambda: node.state == 'moving')
+        node.shutdown_stop()  # what spin_node does on SIGINT / SIGTERM
+        assert {'map.yaml', 'map.pgm', 'tree.json', 'map.png', 'status.json'} <= {
+            p.name for p in out.iterdir()
+        }
+        status = json.loads((out / 'status.json').read_text())
+        assert status['state'] == 'moving' and status['complete'] is False
+        assert node.explorer.finished == 1  # refined before it was drawn
+        node.shutdown_stop()  # saved once
+        assert node.explorer.finished == 1
+    finally:
+        ex.shutdown()
+        robot.node.destroy_node()
+        node.destroy_node()
+
+
+def test_a_node_that_never_stepped_saves_nothing_on_exit(ctx, tmp_path):
+    out = tmp_path / 'never'
+    node = ExplorerNode(
+        context=ctx, explorer_factory=StandInExplorer,
+        parameter_overrides=[Parameter('node.output_dir', value=str(out))],
+    )
+    try:
+        node.shutdown_stop()
+        assert not out.exists()
+    finally:
+        node.destroy_node()
