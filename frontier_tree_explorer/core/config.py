@@ -93,6 +93,9 @@ class KnownConfig:
 
     entropy_window: int = 7  # side of the square window W [cells]
     entropy_limit: float = 5.0  # H summed over W below this: known [nats]
+    # Beyond the paper: a target from which a 360 degree scan could see less unknown area than
+    # this (``grid.visible_unknown`` on every local map) is not visited [m^2]; 0 visits all
+    min_view_gain: float = 1.0
 
 
 @dataclasses.dataclass
@@ -367,6 +370,7 @@ def validate(cfg: ExplorerConfig) -> None:
         k.entropy_window >= 1 and k.entropy_window % 2 == 1,
         'known.entropy_window', k.entropy_window, 'an odd number of cells >= 1',
     )
+    _require(k.min_view_gain >= 0, 'known.min_view_gain', k.min_view_gain, '>= 0 [m^2]')
     rf = cfg.refine
     _require(0 < rf.min_ratio <= 1, 'refine.min_ratio', rf.min_ratio, 'in (0, 1]')
     _require(0 < rf.min_consistency <= 1, 'refine.min_consistency', rf.min_consistency,

@@ -51,8 +51,10 @@ from frontier_tree_explorer.core.grid import (
     OCCUPIED,
     UNKNOWN,
     LocalGrid,
+    beam_cells,
     free_side,
     merge_grids,
+    visible_unknown,
 )
 from frontier_tree_explorer.core.iekf import correct_loop
 from frontier_tree_explorer.core.odometry import edge_covariance
@@ -102,6 +104,9 @@ MIN_KNOWN_SHARE = 0.3
 # A direction whose normal information is below this share of the largest is not pinned down
 # by the scan (a corridor's length): localization leaves the position along it alone.
 DEGENERATE_RATIO = 0.1
+# Beams of the scan whose unknown cells a target could still see (``_little_to_see``): 0.5
+# degree, 7 cm apart at 8 m
+VIEW_BEAMS = 720
 
 
 @dataclasses.dataclass
@@ -190,6 +195,7 @@ class Explorer:
         self._traversable_cache: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
         self._occupied_cache: dict[int, NDArray[np.float64]] = {}
         self._states_cache: dict[int, NDArray[np.int8]] = {}
+        self._beams_cache: tuple[tuple[float, float], tuple] | None = None
         # the frontier cell (2,) each child stands for, in its parent's frame [m]: eq. 5 is
         # evaluated there, since the node itself stands off inside free space
         self._frontier_points: dict[int, NDArray[np.float64]] = {}
@@ -934,6 +940,45 @@ class Explorer:
                 return True
         return False
 
+    def _little_to_see(self, node: int) -> bool:
+        """Whether a scan from ``node`` could see less unknown area than ``known.min_view_gain``
+        on every local map it lies on (``grid.visible_unknown``; beyond the paper).
+
+        Eq. 5 looks at a small window around the node's frontier; a node whose frontier is a
+        few unknown cells in a corner, behind a pillar or along a wall passes it and is visited
+        for nothing. On the hall (start 1, BFS) 32 of 77 moves, 218 of 566 m, added less than
+        0.1 % to the coverage; the twelve targets among them under 1.25 m^2 of visible unknown
+        area added nothing, and no target that added coverage had less than 2.7 m^2.
+        """
+        limit = self.config.known.min_view_gain
+        if limit <= 0:
+            return False
+        xy = self._poses()[node][:2]
+        least = None
+        for mid, rec in self.tree.maps.items():
+            grid = rec.grid
+            cell = grid.world_to_cell(transform_points(inverse(self._map_in_root(mid)), xy))[0]
+            if not grid.inside(cell[None, :])[0]:
+                continue
+            unknown = visible_unknown(self._map_states(mid), cell, self._view_beams(grid))
+            least = unknown if least is None else min(least, unknown)
+        if least is None:
+            return False
+        area = least * self.config.grid.resolution**2
+        if area < limit:
+            LOG.debug('node %d: %.2f m^2 left to see, not visited', node, area)
+            return True
+        return False
+
+    def _view_beams(
+        self, grid: LocalGrid
+    ) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.bool_]]:
+        """The cells of a 360 degree scan's beams on ``grid``'s lattice (``grid.beam_cells``)."""
+        key = (grid.resolution, self.config.scan.max_range)
+        if self._beams_cache is None or self._beams_cache[0] != key:
+            self._beams_cache = (key, beam_cells(key[0], key[1], VIEW_BEAMS))
+        return self._beams_cache[1]
+
     # ------------------------------------------------------------------ loop closing (§3.2)
 
     def _match(
@@ -1275,6 +1320,9 @@ class Explorer:
             choice = self._strategy(self.tree, self._current, distances)
             if choice is not None and not choice.revisit and self._known_on_any_map(choice.node):
                 self.tree.mark_explored(choice.node, 'known')
+                continue
+            if choice is not None and not choice.revisit and self._little_to_see(choice.node):
+                self.tree.mark_explored(choice.node, 'little_to_see')
                 continue
             if choice is None and self._sweeps < MAX_FINAL_SWEEPS:
                 self._sweeps += 1

@@ -344,6 +344,74 @@ def free_side(
     return side
 
 
+def beam_cells(
+    resolution: float, max_range: float, beams: int
+) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.bool_]]:
+    """The cells ``beams`` beams (evenly spread over 360 degrees) from a cell's centre cross.
+
+    Rows and columns ``(B, L)`` relative to the start cell, in order along each beam, and which
+    of them a beam enters within ``max_range`` [m] ``(B, L)`` (padded with False; every row ends
+    with one). Written here (scipy has no grid traversal): each beam crosses column boundaries at
+    ``(k - 1/2) / |cos a|`` and row boundaries at ``(k - 1/2) / |sin a|`` cells, and steps one
+    cell at each. The same for every start cell, so traced once for many viewpoints
+    (``visible_unknown``, the simulator's ``metrics.mappable_free``).
+    """
+    angles = np.linspace(-np.pi, np.pi, beams, endpoint=False)
+    reach = max_range / resolution  # [cells]
+    n = int(np.ceil(reach)) + 1
+    k = np.arange(1, n + 1) - 0.5
+    with np.errstate(divide='ignore'):
+        t_col = k[None, :] / np.abs(np.cos(angles))[:, None]  # (B, n), inf for a vertical beam
+        t_row = k[None, :] / np.abs(np.sin(angles))[:, None]
+    times = np.concatenate([t_col, t_row], axis=1)
+    is_col = np.concatenate([np.ones_like(t_col, bool), np.zeros_like(t_row, bool)], axis=1)
+    order = np.argsort(times, axis=1, kind='stable')
+    times = np.take_along_axis(times, order, axis=1)
+    is_col = np.take_along_axis(is_col, order, axis=1)
+    step_c = np.sign(np.round(np.cos(angles), 12)).astype(np.int32)[:, None]
+    step_r = np.sign(np.round(np.sin(angles), 12)).astype(np.int32)[:, None]
+    d_col = np.cumsum(is_col * step_c, axis=1, dtype=np.int32)
+    d_row = np.cumsum(~is_col * step_r, axis=1, dtype=np.int32)
+    zeros = np.zeros((beams, 1), dtype=np.int32)
+    in_range = np.concatenate(
+        [np.ones((beams, 1), bool), times <= reach, np.zeros((beams, 1), bool)], axis=1
+    )
+    used = int(in_range.any(axis=0).nonzero()[0].max()) + 2  # the last True, then one False
+    return (np.concatenate([zeros, d_row, zeros], axis=1)[:, :used],
+            np.concatenate([zeros, d_col, zeros], axis=1)[:, :used], in_range[:, :used])
+
+
+def visible_unknown(
+    states: NDArray[np.int8],
+    cell: ArrayLike,
+    beams: tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.bool_]],
+) -> int:
+    """How many ``UNKNOWN`` cells a 360 degree scan from ``cell``'s centre would cross.
+
+    ``beams`` from ``beam_cells`` (the scanners' range). A beam goes through unknown cells
+    (they may be free) and stops at the first ``OCCUPIED`` one; cells off the grid count as
+    unknown. Each cell counts once however many beams cross it: an upper bound of the unknown
+    area a scan taken there can reveal (what a frontier node still offers, beyond eq. 5).
+    """
+    beam_rows, beam_cols, in_range = beams
+    r0, c0 = (int(v) for v in np.asarray(cell).reshape(2))
+    rows, cols = states.shape
+    r, c = beam_rows + r0, beam_cols + c0
+    inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+    seen = np.full(r.shape, UNKNOWN, dtype=np.int8)
+    seen[inside] = states[r[inside], c[inside]]
+    wall = (seen == OCCUPIED) | ~in_range  # every beam ends past the range
+    first = np.argmax(wall, axis=1)
+    ahead = np.arange(wall.shape[1])[None, :] < first[:, None]
+    unknown = ahead & (seen == UNKNOWN)
+    # the cells as indices of the square around ``cell`` that the range fits in
+    side = 2 * int(max(np.abs(beam_rows).max(), np.abs(beam_cols).max())) + 1
+    half = side // 2
+    marked = np.zeros(side * side, dtype=bool)
+    marked[(beam_rows[unknown] + half) * side + beam_cols[unknown] + half] = True
+    return int(np.count_nonzero(marked))
+
+
 def merge_grids(
     grids: Sequence[LocalGrid],
     poses: Sequence[ArrayLike],

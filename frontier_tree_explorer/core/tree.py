@@ -30,7 +30,7 @@ from scipy.sparse.csgraph import dijkstra
 from frontier_tree_explorer.core.errors import TreeError
 from frontier_tree_explorer.core.geometry import as_pose, inverse
 
-EXPLORED_REASONS = ('visited', 'known', 'unreachable', 'revisit')
+EXPLORED_REASONS = ('visited', 'known', 'little_to_see', 'unreachable', 'revisit')
 
 EdgeKey = tuple[int, int]
 
@@ -266,7 +266,7 @@ class FrontierTree:
             n.cloud = np.asarray(cloud, dtype=float).reshape(-1, 2).copy()
 
     def mark_explored(self, node: int, reason: str) -> None:
-        """Mark the node explored for ``reason`` ('visited', 'known', 'unreachable', 'revisit')."""
+        """Mark the node explored for ``reason`` (one of ``EXPLORED_REASONS``)."""
         n = self.node(node)
         if reason not in EXPLORED_REASONS:
             msg = f'explored reason must be one of {EXPLORED_REASONS}, got {reason!r}'

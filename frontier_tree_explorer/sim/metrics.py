@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
 from frontier_tree_explorer.core.config import ExplorerConfig
-from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN, LocalGrid
+from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN, LocalGrid, beam_cells
 from frontier_tree_explorer.sim.maps import GroundTruthMap, reachable_free
 
 # mappable_free: sensor positions on a coarse lattice over the robot's region [m], then on a fine
@@ -43,7 +43,7 @@ def mappable_free(
     r, c = gt.world_to_cell(start[None, :2])[0]
     region = np.argwhere(labels == labels[r, c])
     seen = np.zeros(gt.shape, dtype=bool)
-    beams = _beam_cells(gt.resolution, config.scan.max_range)
+    beams = beam_cells(gt.resolution, config.scan.max_range, VIEWPOINT_BEAMS)
     _look_from(gt, seen, _on_lattice(region, COARSE_SPACING, gt), beams)
     unseen = connected & ~seen
     if unseen.any():
@@ -68,7 +68,7 @@ def _look_from(
     """Set in ``seen`` (rows, cols) every cell a 360 degree scan from ``viewpoints`` crosses.
 
     ``viewpoints`` (K, 2) are ``[row, col]`` cells, the scans taken at their centres, so every
-    beam crosses the same cells relative to its viewpoint's (``beams``, from ``_beam_cells``):
+    beam crosses the same cells relative to its viewpoint's (``beams``, from ``grid.beam_cells``):
     a beam marks its cells up to the first wall cell, or to the scanners' range. The cells
     that ray-casting each scan (``Simulator.cast_rays``) and inserting it
     (``LocalGrid.insert_scan``) mark, but the 1440 beams are traced once, not at each of the
@@ -92,42 +92,6 @@ def _look_from(
         marked[cells[along < first[:, None]]] = True
     inner = marked[: walls.size // 2].reshape(rows + 2 * pad, wide)
     seen |= inner[pad:pad + rows, pad:pad + cols]
-
-
-def _beam_cells(
-    resolution: float, max_range: float
-) -> tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.bool_]]:
-    """The cells ``VIEWPOINT_BEAMS`` beams from a cell's centre cross, in order along each.
-
-    Rows and columns ``(B, L)`` relative to the start cell, and which of them a beam enters
-    within ``max_range`` [m] ``(B, L)`` (padded with False; every row ends with one). Written
-    here (scipy has no grid traversal): each beam crosses column boundaries at ``(k - 1/2) /
-    |cos a|`` and row boundaries at ``(k - 1/2) / |sin a|`` cells, and steps one cell at each.
-    """
-    angles = np.linspace(-np.pi, np.pi, VIEWPOINT_BEAMS, endpoint=False)
-    reach = max_range / resolution  # [cells]
-    n = int(np.ceil(reach)) + 1
-    k = np.arange(1, n + 1) - 0.5
-    with np.errstate(divide='ignore'):
-        t_col = k[None, :] / np.abs(np.cos(angles))[:, None]  # (B, n), inf for a vertical beam
-        t_row = k[None, :] / np.abs(np.sin(angles))[:, None]
-    times = np.concatenate([t_col, t_row], axis=1)
-    is_col = np.concatenate([np.ones_like(t_col, bool), np.zeros_like(t_row, bool)], axis=1)
-    order = np.argsort(times, axis=1, kind='stable')
-    times = np.take_along_axis(times, order, axis=1)
-    is_col = np.take_along_axis(is_col, order, axis=1)
-    step_c = np.sign(np.round(np.cos(angles), 12)).astype(np.int32)[:, None]
-    step_r = np.sign(np.round(np.sin(angles), 12)).astype(np.int32)[:, None]
-    d_col = np.cumsum(is_col * step_c, axis=1, dtype=np.int32)
-    d_row = np.cumsum(~is_col * step_r, axis=1, dtype=np.int32)
-    beams = len(angles)
-    zeros = np.zeros((beams, 1), dtype=np.int32)
-    in_range = np.concatenate(
-        [np.ones((beams, 1), bool), times <= reach, np.zeros((beams, 1), bool)], axis=1
-    )
-    used = int(in_range.any(axis=0).nonzero()[0].max()) + 2  # the last True, then one False
-    return (np.concatenate([zeros, d_row, zeros], axis=1)[:, :used],
-            np.concatenate([zeros, d_col, zeros], axis=1)[:, :used], in_range[:, :used])
 
 
 def states_on_ground_truth(

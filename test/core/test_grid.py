@@ -15,8 +15,10 @@ from frontier_tree_explorer.core.grid import (
     UNKNOWN,
     LocalGrid,
     _traverse,
+    beam_cells,
     free_side,
     merge_grids,
+    visible_unknown,
 )
 
 LO = dict(log_odds_free=-1.0, log_odds_occupied=2.0, log_odds_min=-5.0, log_odds_max=5.0)
@@ -351,3 +353,26 @@ def test_merge_places_each_grid_on_its_part_as_on_the_whole_lattice(pose: list[f
     pairs = zip([big, small], poses, strict=True)
     whole = sum(g.transformed(p, like=merged).log_odds for g, p in pairs)
     np.testing.assert_allclose(merged.log_odds, whole, atol=1e-5)
+
+
+# ----------------------------------------------------------------------------- what a scan sees
+
+
+def test_visible_unknown_counts_the_unknown_cells_a_scan_reaches_before_a_wall():
+    beams = beam_cells(0.1, 2.0, 720)  # a 20-cell range
+    # all unknown, off the grid too: about the disc of the range, each cell once
+    assert visible_unknown(np.full((5, 5), UNKNOWN, np.int8), (2, 2), beams) == pytest.approx(
+        math.pi * 20**2, rel=0.1)
+    # a closed room of free cells: nothing to see; one unknown cell in it: that one
+    room = np.full((60, 60), OCCUPIED, np.int8)
+    room[20:40, 20:40] = FREE
+    assert visible_unknown(room, (30, 30), beams) == 0
+    room[25, 33] = UNKNOWN
+    assert visible_unknown(room, (30, 30), beams) == 1
+    # unknown space behind the wall is not seen, through a door it is
+    room[:, :19] = UNKNOWN
+    assert visible_unknown(room, (30, 30), beams) == 1
+    room[28:32, 19] = FREE
+    behind = visible_unknown(room, (30, 30), beams)
+    assert 10 < behind < 19 * 60  # a fan of cells through the door, not the whole region
+    assert visible_unknown(room, (30, 25), beams) > behind  # nearer the door: a wider fan

@@ -134,7 +134,8 @@ def test_mappable_free_leaves_out_a_slit_no_beam_reaches() -> None:
 def test_mappable_cells_are_those_ray_cast_scans_cross() -> None:
     """``_look_from`` marks the cells that casting each beam and inserting the scan marks."""
     from frontier_tree_explorer.core.config import ExplorerConfig
-    from frontier_tree_explorer.sim.metrics import VIEWPOINT_BEAMS, _beam_cells, _look_from
+    from frontier_tree_explorer.core.grid import beam_cells
+    from frontier_tree_explorer.sim.metrics import VIEWPOINT_BEAMS, _look_from
     from frontier_tree_explorer.sim.world import Simulator
 
     state = np.full((60, 90), IMAGE_OCCUPIED, dtype=np.int8)
@@ -147,7 +148,8 @@ def test_mappable_cells_are_those_ray_cast_scans_cross() -> None:
     cfg = ExplorerConfig().replace(scan__max_range=4.0)  # some beams end in free space
     viewpoints = np.array([[10, 10], [30, 45], [50, 85], [40, 60]])
     fast = np.zeros(gt.shape, dtype=bool)
-    _look_from(gt, fast, viewpoints, _beam_cells(gt.resolution, cfg.scan.max_range))
+    beams = beam_cells(gt.resolution, cfg.scan.max_range, VIEWPOINT_BEAMS)
+    _look_from(gt, fast, viewpoints, beams)
     sim = Simulator(gt, cfg, np.array([0.5, 0.5, 0.0]))
     seen = LocalGrid(np.zeros(gt.shape, dtype=np.float32), gt.resolution, np.zeros(2))
     angles = np.linspace(-np.pi, np.pi, VIEWPOINT_BEAMS, endpoint=False)
