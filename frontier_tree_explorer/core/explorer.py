@@ -1403,7 +1403,8 @@ class Explorer:
         The tree's own rule can end an exploration with frontiers left: a frontier node marked
         unreachable after drift, or known on a map that was merged with a pose error. Before
         saying "complete", the frontiers of the global map (every local map in the root frame)
-        that the robot can reach and that lie away from unreachable nodes become children of
+        that the robot can reach and that lie away from the targets given up (unreachable, or
+        with little to see from them, ``_little_to_see``) become children of
         the nearest visited node. Returns their ids (empty: nothing left).
         """
         cfg = self.config
@@ -1423,8 +1424,9 @@ class Explorer:
         components = [fr.robot_component(strict, robot_cell),
                       fr.robot_component(traversable, robot_cell)]
         mask = fr.frontier_cells(states, reachable)
+        # not again where a target was given up: unreachable, or with little to see from it
         blocked = [poses[n][:2] for n, node in self.tree.nodes.items()
-                   if node.explored_reason == 'unreachable']
+                   if node.explored_reason in ('unreachable', 'little_to_see')]
         visited = [n for n, node in self.tree.nodes.items() if node.visited]
         new: list[int] = []
         for cells in connected_groups(mask):
