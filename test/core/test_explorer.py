@@ -318,3 +318,18 @@ def test_the_final_map_does_not_depend_on_the_scans_order() -> None:
     cell = first.world_to_cell(np.array([[wall_x - 1.0 + 0.02, 0.0]]))[0]
     assert first.log_odds[cell[0], cell[1]] < 0  # 10 x -0.4 + 0.85: free
     assert first.log_odds.min() >= config.grid.log_odds_min
+
+
+def test_a_target_with_less_to_see_than_min_view_gain_is_not_visited() -> None:
+    room, free_ends = _open_room()  # the east side open: about 30 m^2 unknown in sight
+    visits = Explorer(ExplorerConfig().replace(known__min_view_gain=1.0))
+    decision = visits.step(Observation(room, free_ends, np.zeros(3)))
+    assert decision.target_node is not None
+    assert not visits._little_to_see(decision.target_node)
+    skips = Explorer(ExplorerConfig().replace(known__min_view_gain=1000.0))
+    decision = skips.step(Observation(room, free_ends, np.zeros(3)))
+    assert decision.complete and decision.target_node is None
+    reasons = {n.explored_reason for n in skips.tree.nodes.values() if n.parent is not None}
+    assert reasons == {'little_to_see'}
+    always = Explorer(ExplorerConfig().replace(known__min_view_gain=0.0))  # 0: every target
+    assert always.step(Observation(room, free_ends, np.zeros(3))).target_node is not None

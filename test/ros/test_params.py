@@ -66,6 +66,7 @@ def test_overrides_are_read_into_the_config_int_accepted_for_float(ctx):
         ('scan.front_mount', [0.1, 0.0]),
         ('node.sensor_timeout', 'half a second'),
         ('known.entropy_window', 6),
+        ('known.min_view_gain', -1.0),
         ('refine.min_consistency', 1.5),
         ('refine.min_consistent_points', 0),
         ('refine.keyframe_matches', -1),
