@@ -45,7 +45,7 @@ explorer:
     # explored-known test (eq. 5)
     known.entropy_window: 7           # [cells], odd
     known.entropy_limit: 5.0          # [nats]
-    known.min_view_gain: 1.0          # [m^2] a target that could see less unknown is skipped
+    known.min_view_gain: 0.0          # [m^2] > 0: a target that could see less unknown is skipped
     # final map refinement: pose graph over pairwise matches of nearby nodes (beyond the paper)
     refine.enabled: true
     refine.max_pair_distance: 6.0     # match every two visited nodes closer than this [m]

@@ -948,7 +948,10 @@ class Explorer:
         few unknown cells in a corner, behind a pillar or along a wall passes it and is visited
         for nothing. On the hall (start 1, BFS) 32 of 77 moves, 218 of 566 m, added less than
         0.1 % to the coverage; the twelve targets among them under 1.25 m^2 of visible unknown
-        area added nothing, and no target that added coverage had less than 2.7 m^2.
+        area added nothing, and no target that added coverage had less than 2.7 m^2. Off by
+        default (0): at 1 m^2 the runs that skipped a target drove other ways, and on 3 of 20
+        hall runs with other simulator seeds a robot ended with 4 % of the hall unseen after
+        marking targets unreachable (docs/RESULTS.md, twelfth session).
         """
         limit = self.config.known.min_view_gain
         if limit <= 0:

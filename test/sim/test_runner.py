@@ -83,13 +83,13 @@ def test_bfs_closes_the_parents_loop_from_the_last_sibling(from_last_sibling: bo
 SHARED_MAPS = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'maps'
 
 
-def _dfs_summary_on_shared_map(rel: str, start_index: int, **overrides) -> dict:
+def _dfs_summary_on_shared_map(rel: str, start_index: int) -> dict:
     """The summary of DFS from start ``start_index`` on a shared map (skip when absent)."""
     path = SHARED_MAPS / rel
     if not path.exists():
         pytest.skip(f'shared map {rel} not available')
     gt = load_map(path)
-    config = ExplorerConfig().replace(explore__strategy='dfs', **overrides)
+    config = ExplorerConfig().replace(explore__strategy='dfs')
     start = start_poses(gt, 10, config.robot.radius)[start_index]
     return run_exploration(gt, config, start, coverage_every=0).summary
 
@@ -105,22 +105,9 @@ def test_a_bump_that_hems_in_the_way_out_does_not_end_the_exploration() -> None:
 
 def test_targets_without_a_path_one_after_another_make_the_robot_forget_its_bumps() -> None:
     """lab_a start 6, DFS: a robot hemmed in by the points it bumped into marked 68 targets
-    unreachable one after another and stopped at coverage 0.72. The run as it was then: every
-    target visited (``known.min_view_gain: 0``), the default since the twelfth session drives
-    another way (the next test)."""
-    summary = _dfs_summary_on_shared_map(
-        'ipa_room_segmentation/lab_a_scan.yaml', 6, known__min_view_gain=0.0
-    )
-    assert summary['completed']
-    assert summary['coverage'] > 0.9
-    assert summary['unreachable_targets'] <= 10
-
-
-@pytest.mark.xfail(strict=True, reason='known regression (issue 3, twelfth session): blocked '
-                   'at step 111, 36 targets in a row are found without a path and marked '
-                   'unreachable after the bumps are forgotten; coverage 0.82')
-def test_lab_a_start_6_dfs_with_the_default_view_gain_explores_the_whole_lab() -> None:
+    unreachable one after another and stopped at coverage 0.72."""
     summary = _dfs_summary_on_shared_map('ipa_room_segmentation/lab_a_scan.yaml', 6)
+    assert summary['completed']
     assert summary['coverage'] > 0.9
     assert summary['unreachable_targets'] <= 10
 
