@@ -224,8 +224,7 @@ def run_demo(args: argparse.Namespace) -> int:
         summary['status'] = status
         if summary['complete']:
             ok, message = watcher.call_save_map(DISCOVERY_WAIT)
-            summary['map_saved'] = ok and (out / 'map.yaml').exists()
-            if not summary['map_saved']:
+            if not (ok and (out / 'map.yaml').exists()):
                 summary['failure'] = f'save_map failed: {message}'
     finally:
         if watcher is not None:
