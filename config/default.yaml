@@ -56,6 +56,7 @@ explorer:
     refine.max_correction_rad: 0.1    # ... and this in heading [rad]
     refine.rounds: 2                  # match and solve this often, ICP from the last round's poses
     refine.workers: 0                 # processes matching the pairs (0: one per core, 1: none)
+    refine.match_ahead: true          # match them while exploring, in a process of their own
     refine.voxel_pyramid: [0.25]      # a pair's kiss-icp voxel sizes [m], then point-to-line
     # keyframes: scans kept between nodes, odometry between them
     refine.keyframe_spacing: 2.0      # keep one every this much driving [m]

@@ -113,6 +113,8 @@ class RefineConfig:
     max_correction_rad: float = 0.1  # ... and this in heading [rad]
     rounds: int = 2  # match and solve this often, each round's ICP from the last one's poses
     workers: int = 0  # processes that match the pairs (0: one per core; 1: this process only)
+    # match the pairs while exploring, in a process of their own (when workers allows two)
+    match_ahead: bool = True
     voxel_pyramid: list[float] = dataclasses.field(
         default_factory=lambda: [0.25]
     )  # a pair's kiss-icp voxel sizes [m], coarse to fine, then point-to-line ICP

@@ -159,6 +159,18 @@ class _Keyframe:
     free_endpoints: NDArray[np.float64]  # (M, 2) max-range beam ends in the robot frame [m]
 
 
+@dataclasses.dataclass(frozen=True)
+class _RefinementGraph:
+    """What the refinement matches and solves (``Explorer._refinement_graph``)."""
+
+    nodes: dict[int, NDArray[np.float64]]  # visited nodes' poses (3,) in the root frame
+    keyframes: dict[int, NDArray[np.float64]]  # keyframes' (ids -(k + 1)) poses (3,)
+    clouds: dict[int, NDArray[np.float64]]  # (N, 2) of each node and keyframe, its frame [m]
+    free_ends: dict[int, NDArray[np.float64] | None]  # (M, 2) max-range beam ends
+    links: list[tuple[int, int, NDArray[np.float64]]]  # odometry links (a, b, b in a)
+    pairs: list[tuple[int, int]]  # the pairs to match, (lower id, higher id)
+
+
 @dataclasses.dataclass
 class _Plan:
     points: NDArray[np.float64]  # (K, 2) in the current node's frame [m]
@@ -225,6 +237,10 @@ class Explorer:
         if self._nearest is None and refine.enabled and parallel:
             # the final map's matching processes then start at once (``MatchWorkers``)
             processes.start_process_server()
+        self._ahead = None
+        if self._nearest is None and refine.enabled and parallel and refine.match_ahead:
+            self._ahead = pose_graph.MatchAhead(pose_graph.MatchSettings(
+                refine, self.config.loop_closing.correspondence_distance))
 
     # ------------------------------------------------------------------ public API
 
@@ -238,6 +254,7 @@ class Explorer:
             LOG.warning('stopping: %d decision steps reached', self.config.explore.max_steps)
             if self._nearest is None:
                 self._refine()
+                self.close()
             return self._finish('max_steps', t0, complete=False, obs=obs)
         if self._nearest is not None:
             decision = self._nearest.step(obs, t0)
@@ -252,6 +269,7 @@ class Explorer:
             self._remember_bump(obs)
         self._blocked = False
         self.local_maps_per_step.append(len(self.tree.maps))
+        self._match_ahead()
         return self._decide(obs, t0, closure, new_nodes, escape)
 
     def track(self, obs: Observation) -> NDArray[np.float64] | None:
@@ -443,6 +461,50 @@ class Explorer:
         cfg = self.config
         if not cfg.refine.enabled or self.tree.root is None:
             return
+        graph = self._refinement_graph()
+        nodes, keyframes = graph.nodes, graph.keyframes
+        everything = nodes | keyframes
+        edges = {
+            (a, b): e for (a, b), e in self._arrival_edges.items() if a in nodes and b in nodes
+        }
+        odometry = {
+            (a, b): (z, edge_covariance(z, float(np.hypot(z[0], z[1])), abs(float(z[2])),
+                                        cfg.odometry_noise))
+            for a, b, z in graph.links
+        }
+        tree_edges = pose_graph.edge_constraints(edges | odometry)
+        scans = pose_graph.ScanSet(graph.clouds, graph.free_ends)
+        settings = pose_graph.MatchSettings(cfg.refine, cfg.loop_closing.correspondence_distance)
+        count = processes.worker_count(cfg.refine.workers)
+        # the pairs matched while exploring (``_match_ahead``): the first round matches the
+        # ones that moved since
+        memory = pose_graph.MatchMemory() if self._ahead is None else self._ahead.memory()
+        refined = everything
+        with pose_graph.MatchWorkers(scans, settings, count) as workers:
+            for _ in range(cfg.refine.rounds):
+                # each round's ICP starts from the last round's poses: from the IEKF's, ICP
+                # stopped a degree short on pairs 1-2 degrees off (hall start 0, nodes 0-4);
+                # the pairs the last solve left where their match put them keep it
+                matches = pose_graph.match_constraints(
+                    refined, scans, cfg.refine,
+                    correspondence_distance=settings.correspondence_distance,
+                    pairs=graph.pairs, workers=workers, memory=memory,
+                )
+                refined, dropped = pose_graph.solve(
+                    refined, matches, tree_edges, self.tree.root
+                )
+        self._refined = {n: refined[n] for n in nodes}
+        # a keyframe no match placed is drawn nowhere: odometry alone (the ROS node keeps them
+        # untracked) could put its walls into the map a metre off
+        matched = {n for c in matches for n in (c.i, c.j)}
+        self._refined_keyframes = {k: refined[k] for k in keyframes if k in matched}
+        LOG.info('final map refined over %d matches (%d dropped as outliers) of %d nodes and %d '
+                 'keyframes (%d of them matched), %d edges and %d odometry links', len(matches),
+                 dropped, len(nodes), len(keyframes), len(self._refined_keyframes), len(edges),
+                 len(odometry))
+
+    def _refinement_graph(self) -> _RefinementGraph:
+        """The refinement's scans, poses and pairs as the nodes and keyframes stand now."""
         poses = self._poses()
         clouds: dict[int, NDArray[np.float64]] = {
             n: node.cloud for n, node in self.tree.nodes.items()
@@ -457,45 +519,30 @@ class Explorer:
         links = [(a, b, z) for a, b, z in self._odometry_links
                  if (a in nodes or a in keyframes) and (b in nodes or b in keyframes)]
         linked = {(min(a, b), max(a, b)) for a, b, _ in links}
-        pairs = pose_graph.close_pairs(nodes, cfg.refine.max_pair_distance)
-        pairs += pose_graph.keyframe_pairs(nodes, keyframes, linked, cfg.refine)
-        everything = nodes | keyframes
-        edges = {
-            (a, b): e for (a, b), e in self._arrival_edges.items() if a in nodes and b in nodes
-        }
-        odometry = {
-            (a, b): (z, edge_covariance(z, float(np.hypot(z[0], z[1])), abs(float(z[2])),
-                                        cfg.odometry_noise))
-            for a, b, z in links
-        }
-        tree_edges = pose_graph.edge_constraints(edges | odometry)
-        scans = pose_graph.ScanSet(clouds, free_ends)
-        settings = pose_graph.MatchSettings(cfg.refine, cfg.loop_closing.correspondence_distance)
-        refined = everything
-        count = processes.worker_count(cfg.refine.workers)
-        memory = pose_graph.MatchMemory()
-        with pose_graph.MatchWorkers(scans, settings, count) as workers:
-            for _ in range(cfg.refine.rounds):
-                # each round's ICP starts from the last round's poses: from the IEKF's, ICP
-                # stopped a degree short on pairs 1-2 degrees off (hall start 0, nodes 0-4);
-                # the pairs the last solve left where their match put them keep it
-                matches = pose_graph.match_constraints(
-                    refined, scans, cfg.refine,
-                    correspondence_distance=settings.correspondence_distance, pairs=pairs,
-                    workers=workers, memory=memory,
-                )
-                refined, dropped = pose_graph.solve(
-                    refined, matches, tree_edges, self.tree.root
-                )
-        self._refined = {n: refined[n] for n in nodes}
-        # a keyframe no match placed is drawn nowhere: odometry alone (the ROS node keeps them
-        # untracked) could put its walls into the map a metre off
-        matched = {n for c in matches for n in (c.i, c.j)}
-        self._refined_keyframes = {k: refined[k] for k in keyframes if k in matched}
-        LOG.info('final map refined over %d matches (%d dropped as outliers) of %d nodes and %d '
-                 'keyframes (%d of them matched), %d edges and %d odometry links', len(matches),
-                 dropped, len(nodes), len(keyframes), len(self._refined_keyframes), len(edges),
-                 len(odometry))
+        pairs = pose_graph.close_pairs(nodes, self.config.refine.max_pair_distance)
+        pairs += pose_graph.keyframe_pairs(nodes, keyframes, linked, self.config.refine)
+        return _RefinementGraph(nodes, keyframes, clouds, free_ends, links, pairs)
+
+    def _match_ahead(self) -> None:
+        """Hand the refinement's new pairs to the process that matches them while exploring.
+
+        Every step, from the poses after the arrival's loop closing (``pose_graph.MatchAhead``);
+        the final refinement then matches only the pairs that moved since. On the hall the
+        refinement's first round took 3 of its 4.2 s, with the robot stopped.
+        """
+        if self._ahead is None or self.tree.root is None:
+            return
+        graph = self._refinement_graph()
+        self._ahead.submit(graph.nodes | graph.keyframes, graph.clouds, graph.free_ends,
+                           graph.pairs)
+
+    def close(self) -> None:
+        """Stop the processes the explorer started (``refine.match_ahead``); safe to repeat.
+
+        The exploration's end stops them itself; call this when a run is given up before.
+        """
+        if self._ahead is not None:
+            self._ahead.close()
 
     def map_to_odom(self) -> NDArray[np.float64]:
         """Return the pose (3,) of the root (map) frame in the odometry frame."""
@@ -1339,6 +1386,7 @@ class Explorer:
                 self._target = None
                 self._join_maps()
                 self._refine()
+                self.close()
                 return self._finish('complete', t0, complete=True, obs=obs,
                                     closure=closure, new_nodes=new_nodes)
             plan = self._plan_to(choice.node, escape)

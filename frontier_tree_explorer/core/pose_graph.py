@@ -69,6 +69,8 @@ CHUNKS_PER_PROCESS = 4
 # ``MatchMemory``: a pair whose relative pose moved less than this share of a match's standard
 # deviations since its last match keeps that match (or its rejection)
 KEEP_SHARE = 0.5
+# ``MatchAhead``: scans with fewer finite points are not matched (as in ``match_constraints``)
+MIN_SCAN_POINTS = 10
 
 LOG = logging.getLogger(__name__)
 
@@ -108,9 +110,21 @@ class ScanSet:
         free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
     ) -> None:
         # finite only: the normals computed once must fit ICP's input
-        self.clouds = {n: sm.finite_points(c) for n, c in clouds.items()}
-        self.free_endpoints = dict(free_endpoints or {})
+        self.clouds: dict[int, NDArray[np.float64]] = {}
+        self.free_endpoints: dict[int, NDArray[np.float64] | None] = {}
         self._features: dict[int, ScanFeatures] = {}
+        self.add(clouds, free_endpoints)
+
+    def add(
+        self,
+        clouds: Mapping[int, NDArray[np.float64]],
+        free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
+    ) -> None:
+        """Add scans (a scan already held is replaced, its features computed again)."""
+        for n, cloud in clouds.items():
+            self.clouds[n] = sm.finite_points(cloud)  # finite only: the normals must fit ICP's
+            self._features.pop(n, None)
+        self.free_endpoints.update(free_endpoints or {})
 
     def features(self, n: int) -> ScanFeatures:
         """The features of scan ``n``."""
@@ -160,7 +174,9 @@ def match_constraints(
     again.
     """
     scans = clouds if isinstance(clouds, ScanSet) else ScanSet(clouds, free_endpoints)
-    ids = sorted(n for n in poses if n in scans.clouds and len(scans.clouds[n]) >= 10)
+    ids = sorted(
+        n for n in poses if n in scans.clouds and len(scans.clouds[n]) >= MIN_SCAN_POINTS
+    )
     if len(ids) < 2:
         return []
     if pairs is None:
@@ -187,10 +203,12 @@ def match_constraints(
 @dataclasses.dataclass(frozen=True)
 class PairMatch:
     """What matching a pair found: the relative pose (3,) ICP started from and the accepted
-    constraint, or None when the match was rejected."""
+    constraint, or None when the match was rejected; ``ahead``: matched during the
+    exploration (``MatchAhead``)."""
 
     guess: NDArray[np.float64]
     constraint: Constraint | None
+    ahead: bool = False
 
 
 class MatchMemory:
@@ -204,16 +222,27 @@ class MatchMemory:
     than ``KEEP_SHARE`` of a match's standard deviations (``MATCH_SIGMA_M``,
     ``MATCH_SIGMA_RAD``) from the accepted match, or, for a rejected pair, from the guess it
     was rejected from. The rest, the pairs the solve moved, are matched again.
+
+    A pair matched during the exploration (``MatchAhead``, ``ahead``) was matched from its
+    relative pose then, not from a solve's: it holds while its relative pose stays within the
+    same share of the deviations of the pose it was matched from (ICP from there finds the
+    same match), and once recalled it is a match like the others for the later rounds. Its
+    acceptance (``max_correction_m`` from the pose it was matched from) is not tested again:
+    the pose moved less than a match's deviation.
     """
 
-    def __init__(self) -> None:
-        self._last: dict[tuple[int, int], PairMatch] = {}
+    def __init__(self, ahead: Mapping[tuple[int, int], PairMatch] | None = None) -> None:
+        self._last: dict[tuple[int, int], PairMatch] = dict(ahead or {})
 
     def recall(
         self, jobs: Sequence[tuple[int, int, NDArray[np.float64]]]
     ) -> list[PairMatch | None]:
         """For each ``(i, j, guess)`` job the last match if it still holds, else None."""
-        return [self._holding(i, j, guess) for i, j, guess in jobs]
+        kept = [self._holding(i, j, guess) for i, j, guess in jobs]
+        for (i, j, _guess), last in zip(jobs, kept, strict=True):
+            if last is not None and last.ahead:
+                self._last[(i, j)] = dataclasses.replace(last, ahead=False)
+        return kept
 
     def remember(
         self,
@@ -228,7 +257,7 @@ class MatchMemory:
         last = self._last.get((i, j))
         if last is None:
             return None
-        anchor = last.guess if last.constraint is None else last.constraint.z
+        anchor = last.guess if last.constraint is None or last.ahead else last.constraint.z
         moved = relative(anchor, guess)
         if (
             np.hypot(moved[0], moved[1]) < KEEP_SHARE * MATCH_SIGMA_M
@@ -391,6 +420,120 @@ def _match_jobs(
 ) -> list[Constraint | None]:
     scans, settings = _WORKER['scans'], _WORKER['settings']
     return [match_pair(scans, i, j, guess, settings) for i, j, guess in jobs]
+
+
+class MatchAhead:
+    """The refinement's pairs matched while the robot explores, in one process of their own.
+
+    During an exploration one core idles: the explorer holds Python's lock. A pair of scans
+    (``close_pairs``, ``keyframe_pairs``) is there to match once both scans exist and lie close,
+    and its relative pose then rarely moves again: on the hall (start 0) 1243 of the 1521 pairs
+    of the final refinement were within 5 mm and 0.07 degree of their relative pose when they
+    first came close. ``submit`` hands each new pair, once, with its relative pose then, and the
+    scans the process does not yet hold, to the process; ``memory`` waits for what it found and
+    returns it as a ``MatchMemory`` for the refinement, whose first round matches only the pairs
+    that moved since (``MatchMemory``). Which pairs are matched from which poses depends on the
+    exploration's steps alone, not on the process's speed: the refinement is the same on a slow
+    machine. A process that cannot start or dies is logged and its pairs left to the refinement.
+    """
+
+    def __init__(self, settings: MatchSettings) -> None:
+        self._settings = settings
+        self._executor: concurrent.futures.ProcessPoolExecutor | None = None
+        self._sent: set[int] = set()  # the scans the process holds
+        self._usable: set[int] = set()  # those with enough points to match
+        self._submitted: set[tuple[int, int]] = set()
+        self._pending: list[tuple[list[tuple[int, int, NDArray[np.float64]]],
+                                  concurrent.futures.Future]] = []
+        self._found: dict[tuple[int, int], PairMatch] = {}
+        self._stopped = False  # closed, or the process failed
+
+    def submit(
+        self,
+        poses: Mapping[int, NDArray[np.float64]],
+        clouds: Mapping[int, NDArray[np.float64]],
+        free_endpoints: Mapping[int, NDArray[np.float64] | None],
+        pairs: Sequence[tuple[int, int]],
+    ) -> int:
+        """Match the ``pairs`` not submitted before from their relative ``poses`` (3,) now.
+
+        ``clouds`` (N, 2) and ``free_endpoints`` (M, 2) as for ``ScanSet``; a scan is sent once
+        (a node's or keyframe's scan does not change). Returns how many pairs were submitted.
+        """
+        if self._stopped:
+            return 0
+        new = {n: sm.finite_points(clouds[n]) for n in {n for p in pairs for n in p}
+               if n not in self._sent and n in clouds}
+        self._usable.update(n for n, cloud in new.items() if len(cloud) >= MIN_SCAN_POINTS)
+        jobs = [(i, j, relative(poses[i], poses[j])) for i, j in pairs
+                if (i, j) not in self._submitted and i in self._usable and j in self._usable]
+        if not jobs:
+            return 0
+        scans = ({n: new[n] for n in sorted(new)},
+                 {n: free_endpoints.get(n) for n in sorted(new)})
+        try:
+            if self._executor is None:
+                self._executor = concurrent.futures.ProcessPoolExecutor(
+                    max_workers=1, mp_context=processes.worker_context(),
+                    initializer=_start_ahead, initargs=(self._settings,),
+                )
+            with processes.main_script_hidden():  # the process starts here
+                future = self._executor.submit(_match_ahead_jobs, scans, jobs)
+        except (OSError, RuntimeError, concurrent.futures.process.BrokenProcessPool) as exc:
+            self._fail(exc)
+            return 0
+        self._sent.update(new)
+        self._submitted.update((i, j) for i, j, _ in jobs)
+        self._pending.append((jobs, future))
+        return len(jobs)
+
+    def memory(self) -> MatchMemory:
+        """Wait for the pairs submitted; a ``MatchMemory`` that holds what matching them found."""
+        pending, self._pending = self._pending, []
+        for jobs, future in pending:
+            try:
+                found = future.result()
+            except concurrent.futures.CancelledError:  # closed before it ran
+                continue
+            except (OSError, RuntimeError, concurrent.futures.process.BrokenProcessPool) as exc:
+                self._fail(exc)
+                break
+            for (i, j, guess), constraint in zip(jobs, found, strict=True):
+                self._found[(i, j)] = PairMatch(guess, constraint, ahead=True)
+        return MatchMemory(self._found)
+
+    @property
+    def matched(self) -> int:
+        """How many pairs the process has matched (after ``memory``)."""
+        return len(self._found)
+
+    def close(self) -> None:
+        """Stop the process for good: what it found stays for ``memory``, the pairs it had not
+        matched yet are left to the refinement, and ``submit`` does nothing any more."""
+        self._stopped = True
+        if self._executor is not None:
+            self._executor.shutdown(cancel_futures=True)
+            self._executor = None
+
+    def _fail(self, exc: BaseException) -> None:
+        LOG.warning('matching ahead in another process failed (%s); the refinement matches '
+                    'those pairs', exc)
+        self._pending = []
+        self.close()
+
+
+def _start_ahead(settings: MatchSettings) -> None:
+    _WORKER['scans'] = ScanSet({})
+    _WORKER['settings'] = settings
+
+
+def _match_ahead_jobs(
+    scans: tuple[dict[int, NDArray[np.float64]], dict[int, NDArray[np.float64] | None]],
+    jobs: Sequence[tuple[int, int, NDArray[np.float64]]],
+) -> list[Constraint | None]:
+    """``MatchAhead``'s process: add the new ``scans`` (clouds, free endpoints); match ``jobs``."""
+    _WORKER['scans'].add(*scans)
+    return _match_jobs(jobs)
 
 
 def close_pairs(

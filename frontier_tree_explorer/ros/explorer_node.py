@@ -684,10 +684,11 @@ class ExplorerNode(Node):
 
     def shutdown_stop(self) -> None:
         """On shutdown (SIGINT, SIGTERM), while the context is still valid: send zero velocity,
-        then save the map so far (``save_on_exit``)."""
+        then save the map so far (``save_on_exit``) and stop the explorer's processes."""
         if self.context.ok():
             self.send_velocity(0.0, 0.0)
         self.save_on_exit()
+        self.explorer.close()
 
     def save_on_exit(self) -> None:
         """Save the outputs of an exploration that has begun but not ended into

@@ -116,8 +116,12 @@ def run_exploration(
     start = as_pose(start_pose)
     sim = Simulator(gt, config, start)
     explorer = Explorer(config)
-    with _mappable_cells(gt, start, config) as mappable:
-        result = _explore(sim, explorer, config, gt, start, mappable, coverage_every, on_step)
+    try:
+        with _mappable_cells(gt, start, config) as mappable:
+            result = _explore(sim, explorer, config, gt, start, mappable, coverage_every,
+                              on_step)
+    finally:
+        explorer.close()  # its end did, unless it raised
     result.summary['wall_time_s'] = time.perf_counter() - wall0
     return result
 

@@ -396,6 +396,7 @@ def replay(
         )
         raise BagError(msg)
     explorer.finish_map()
+    explorer.close()  # the bag ended: nothing more to match ahead
     grid = explorer.global_map()
     grid.save_map_server(out / 'map')
     (out / 'tree.json').write_text(json.dumps(tree_record(explorer), indent=1) + '\n')

@@ -12,9 +12,11 @@ from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.geometry import compose, relative
 from frontier_tree_explorer.core.pose_graph import (
     Constraint,
+    MatchAhead,
     MatchMemory,
     MatchSettings,
     MatchWorkers,
+    PairMatch,
     ScanSet,
     close_pairs,
     edge_constraints,
@@ -158,6 +160,94 @@ def test_a_match_memory_keeps_the_pairs_that_stayed_and_matches_the_moved_ones_a
     fresh = match_constraints(moved, scans, _WIDE)
     _same_constraints([c for c in third if 5 in (c.i, c.j)],
                       [c for c in fresh if 5 in (c.i, c.j)])
+
+
+def test_pairs_matched_ahead_are_the_pairs_matched_here_and_are_not_matched_again(
+    monkeypatch,
+):
+    """``MatchAhead`` matches each pair once, from its relative pose when submitted, in its
+    own process; a refinement from the same poses matches none of them again and finds the
+    same constraints; a pair whose pose moved since is matched again."""
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
+    start = _perturbed(truth, np.random.default_rng(3))
+    pairs = close_pairs(start, _WIDE.max_pair_distance)
+    processes.start_process_server()
+    ahead = MatchAhead(MatchSettings(_WIDE))
+    try:
+        early = [(i, j) for i, j in pairs if i < 3 and j < 3]  # the first three nodes only
+        assert ahead.submit(start, {n: clouds[n] for n in range(3)}, {}, early) == len(early)
+        assert ahead.submit(start, clouds, {}, pairs) == len(pairs) - len(early)
+        assert ahead.submit(start, clouds, {}, pairs) == 0  # each pair once
+        memory = ahead.memory()
+    finally:
+        ahead.close()
+    assert ahead.matched == len(pairs)
+    matched = []
+    match_pair = pose_graph.match_pair
+
+    def counting(scans, i, j, guess, settings):
+        matched.append((i, j))
+        return match_pair(scans, i, j, guess, settings)
+
+    monkeypatch.setattr(pose_graph, 'match_pair', counting)  # here, not in the process
+    scans = ScanSet(clouds)
+    found = match_constraints(start, scans, _WIDE, memory=memory)
+    assert not matched
+    here = match_constraints(start, scans, _WIDE)
+    assert len(here) >= 8
+    _same_constraints(found, here)
+    # node 5 moved 5 cm since: its pairs, and only they, are matched again
+    moved = {n: compose(p, [0.0, 0.05, 0.0]) if n == 5 else p for n, p in start.items()}
+    matched.clear()
+    match_constraints(moved, scans, _WIDE, memory=ahead.memory())
+    assert sorted(matched) == sorted(pair for pair in pairs if 5 in pair)
+    assert ahead.submit(start, clouds, {}, [(0, 1)]) == 0  # closed: nothing more
+
+
+def test_a_match_made_ahead_holds_near_the_pose_it_was_matched_from_then_near_its_result():
+    """Hand-built: a match made during the exploration from ``guess`` that ICP moved 2 cm."""
+    guess = np.array([1.0, 0.0, 0.0])
+    found = Constraint(0, 1, np.array([1.02, 0.0, 0.0]), np.eye(3))
+    memory = MatchMemory({(0, 1): PairMatch(guess, found, ahead=True)})
+    # a relative pose 1 mm from the guess it was matched from: ICP would find it again
+    near_guess = [(0, 1, guess + [0.001, 0.0, 0.0])]
+    assert memory.recall(near_guess)[0].constraint is found
+    # once recalled it is a round's match: it holds near its result, no longer near its guess
+    assert memory.recall(near_guess) == [None]
+    assert memory.recall([(0, 1, found.z + [0.0, 0.001, 0.0])])[0].constraint is found
+    # a match of the last round (not ahead) never held near its guess
+    plain = MatchMemory({(0, 1): PairMatch(guess, found)})
+    assert plain.recall(near_guess) == [None]
+
+
+def test_matching_ahead_that_cannot_start_leaves_every_pair_to_the_refinement(
+    monkeypatch, caplog
+):
+    def no_processes(*_args, **_kwargs):
+        raise OSError('no more processes')
+
+    monkeypatch.setattr(pose_graph.concurrent.futures, 'ProcessPoolExecutor', no_processes)
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
+    ahead = MatchAhead(MatchSettings(_WIDE))
+    with caplog.at_level(logging.WARNING):
+        assert ahead.submit(truth, clouds, {}, close_pairs(truth, 10.0)) == 0
+    assert 'no more processes' in caplog.text
+    assert ahead.submit(truth, clouds, {}, close_pairs(truth, 10.0)) == 0  # not tried again
+    scans = ScanSet(clouds)
+    _same_constraints(match_constraints(truth, scans, _WIDE, memory=ahead.memory()),
+                      match_constraints(truth, scans, _WIDE))
+
+
+def test_a_scan_added_to_a_scan_set_replaces_the_one_held_and_its_features():
+    clouds = _clouds(_room(), TRUE_POSES)
+    scans = ScanSet({0: clouds[0]})
+    first = scans.features(0)
+    scans.add({0: clouds[1], 1: clouds[1]}, {1: np.zeros((1, 2))})
+    assert scans.features(0) is not first
+    np.testing.assert_array_equal(scans.features(0).cloud, scans.features(1).cloud)
+    assert set(scans.clouds) == {0, 1} and scans.free_endpoints[1].shape == (1, 2)
 
 
 def test_matching_falls_back_to_this_process_when_the_processes_cannot_start(

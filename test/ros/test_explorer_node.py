@@ -60,6 +60,9 @@ class StandInExplorer:
     def finish_map(self):
         self.finished = getattr(self, 'finished', 0) + 1
 
+    def close(self):
+        self.closed = True
+
     def global_map(self):
         return LocalGrid(np.zeros((4, 4), dtype=np.float32), 0.5, np.array([-1.0, -1.0]))
 
@@ -308,6 +311,7 @@ def test_stopped_mid_run_the_node_saves_the_map_so_far(ctx, tmp_path):
         status = json.loads((out / 'status.json').read_text())
         assert status['state'] == 'moving' and status['complete'] is False
         assert node.explorer.finished == 1  # refined before it was drawn
+        assert node.explorer.closed  # its processes stopped after the save
         node.shutdown_stop()  # saved once
         assert node.explorer.finished == 1
     finally:

@@ -159,3 +159,26 @@ def test_the_mappable_cells_computed_in_another_process_are_the_ones_computed_he
     with caplog.at_level(logging.WARNING), runner._mappable_cells(gt, start, config) as cells:
         np.testing.assert_array_equal(cells(), here)
     assert 'no more processes' in caplog.text and len(calls) == 2
+
+
+def test_the_pairs_matched_while_exploring_leave_the_final_map_as_matched_at_the_end() -> None:
+    """``refine.match_ahead``: the refinement's pairs are matched while the robot explores, in
+    a process of their own, and the refinement matches only the pairs that moved since; the
+    nodes end where matching every pair at the end puts them (within a millimetre), the
+    exploration itself untouched, and the process stops with the exploration."""
+    gt = load_map('small_room')
+    config = ExplorerConfig().replace(refine__workers=2)
+    start = start_poses(gt, 10, config.robot.radius)[0]
+    ahead = run_exploration(gt, config, start, coverage_every=0)
+    at_end = run_exploration(
+        gt, config.replace(refine__match_ahead=False), start, coverage_every=0
+    )
+    assert ahead.summary['completed'] and at_end.summary['completed']
+    assert ahead.summary['travel_distance_m'] == at_end.summary['travel_distance_m']
+    matcher = ahead.explorer._ahead
+    assert matcher is not None and matcher.matched > 0 and matcher._executor is None
+    assert at_end.explorer._ahead is None
+    poses, reference = ahead.explorer.node_poses(), at_end.explorer.node_poses()
+    assert poses.keys() == reference.keys()
+    for n, pose in poses.items():
+        np.testing.assert_allclose(pose, reference[n], atol=1e-3)
