@@ -1602,19 +1602,19 @@ class Explorer:
         bumped = self._bump_cells(grid, map_in_root)
         traversable[bumped[:, 0], bumped[:, 1]] = False
         traversable[cells[0, 0], cells[0, 1]] = True  # the robot stands where it stands
-        margin = int(PLAN_WINDOW_MARGIN / res)
-        lo = np.maximum(cells.min(axis=0) - margin, 0)
-        hi = np.minimum(cells.max(axis=0) + margin + 1, traversable.shape)
-        window = (slice(lo[0], hi[0]), slice(lo[1], hi[1]))
-        result = planning.astar(
-            traversable[window], cells[0] - lo, cells[1] - lo, resolution=res,
-            cell_cost=cost[window],
-        )
-        if not result.found:
-            result = planning.astar(
-                traversable, cells[0], cells[1], resolution=res, cell_cost=cost
+        result, lo = _astar_near(traversable, cost, cells, res)
+        if not result.found and planning.cut_off(traversable, cells[0], START_RELAX / res):
+            # The robot can stand where the map has no room for its body: pressed against the
+            # wall it bumped into, or by a wall drawn a few centimetres off by a pose error. Its
+            # cell is then cut off from every traversable one, each target in turn fails from
+            # there and is marked unreachable (explore_bench corner start 2, DFS: 25 targets,
+            # coverage 0.977). Once more, with the map's free cells near the robot open: the
+            # path leaves the wall the shortest way it can. Not the unknown ones: a robot
+            # whose estimate lies in unknown space is lost, not pressed against a wall.
+            opened = planning.relax_around(
+                traversable, self._map_states(map_id) == FREE, cells[0], START_RELAX / res
             )
-            lo = np.zeros(2, dtype=np.int64)
+            result, lo = _astar_near(opened, cost, cells, res)
         if not result.found:
             return None
         pts = grid.cell_to_world(result.cells + lo)
@@ -1638,6 +1638,28 @@ class Explorer:
 
     def _count_closures(self, kind: str) -> int:
         return sum(1 for c in self.loop_closures if c.kind == kind)
+
+
+def _astar_near(
+    traversable: NDArray[np.bool_], cost: NDArray[np.float64], cells: NDArray[np.int64],
+    resolution: float,
+) -> tuple[planning.PathResult, NDArray[np.int64]]:
+    """A* from ``cells[0]`` to ``cells[1]`` (2, 2) in a window around them, else on the whole
+    grid: the result and the window's first cell (2,), which its path's cells are offset by."""
+    margin = int(PLAN_WINDOW_MARGIN / resolution)
+    lo = np.maximum(cells.min(axis=0) - margin, 0)
+    hi = np.minimum(cells.max(axis=0) + margin + 1, traversable.shape)
+    window = (slice(lo[0], hi[0]), slice(lo[1], hi[1]))
+    result = planning.astar(
+        traversable[window], cells[0] - lo, cells[1] - lo, resolution=resolution,
+        cell_cost=cost[window],
+    )
+    if result.found:
+        return result, lo
+    result = planning.astar(
+        traversable, cells[0], cells[1], resolution=resolution, cell_cost=cost
+    )
+    return result, np.zeros(2, dtype=np.int64)
 
 
 class _NearestFrontier:

@@ -527,6 +527,26 @@ def relax_around(
     return out
 
 
+def cut_off(traversable: ArrayLike, cell: ArrayLike, radius_cells: float) -> bool:
+    """Whether the traversable cells 8-connected to ``cell`` all lie within ``radius_cells``.
+
+    True for a robot that stands in a pocket of a ``(rows, cols)`` traversable mask (its own
+    cell, or a few cells ``relax_around`` opened) with no way out; the grid's edge leads
+    nowhere. ``cell`` itself need not be traversable (then it is cut off).
+    """
+    mask = _check_mask(traversable)
+    r, c = _check_cell(cell, mask.shape, 'cell')
+    if not mask[r, c]:
+        return True
+    k = int(math.ceil(radius_cells)) + 1
+    r0, c0 = max(r - k, 0), max(c - k, 0)
+    window = mask[r0:r + k + 1, c0:c + k + 1]
+    labels, _ = ndimage.label(window, structure=np.ones((3, 3), dtype=bool))
+    own = labels == labels[r - r0, c - c0]
+    rr, cc = np.nonzero(own)
+    return bool(np.all((rr - (r - r0)) ** 2 + (cc - (c - c0)) ** 2 <= radius_cells**2))
+
+
 def path_length_m(points: ArrayLike) -> float:
     """Return the length [m] of the polyline through ``(K, 2)`` points [m] (0 for K < 2)."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)

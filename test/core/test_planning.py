@@ -17,6 +17,7 @@ from frontier_tree_explorer.core.planning import (
     astar,
     clearance_cost,
     clearance_map,
+    cut_off,
     distance_field,
     inflate,
     inflate_with_clearance,
@@ -350,3 +351,20 @@ def test_plan_masks_on_the_known_window_equal_the_whole_grid() -> None:
     np.testing.assert_array_equal(masks.body, body)
     np.testing.assert_allclose(masks.cost, cost)
     assert known_window(np.full((5, 5), UNKNOWN)) == (slice(0, 0), slice(0, 0))
+
+
+def test_a_cell_is_cut_off_when_its_traversable_cells_end_within_the_radius():
+    mask = np.zeros((20, 20), dtype=bool)
+    mask[:, 12:] = True  # the open part of a room
+    mask[10, 5] = True  # a robot pressed against a wall: its own cell and one more
+    mask[10, 6] = True
+    assert cut_off(mask, (10, 5), 4.0)
+    assert cut_off(mask, (3, 3), 4.0)  # not traversable at all
+    assert not cut_off(mask, (10, 14), 4.0)  # in the room
+    mask[10, 7:12] = True  # a way out of the pocket, leaving the radius
+    assert not cut_off(mask, (10, 5), 4.0)
+    # a pocket that ends just inside the radius, at the grid's edge
+    edge = np.zeros((5, 5), dtype=bool)
+    edge[0, 0:3] = True
+    assert cut_off(edge, (0, 0), 3.0)
+    assert not cut_off(edge, (0, 0), 1.5)

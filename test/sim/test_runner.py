@@ -112,6 +112,16 @@ def test_targets_without_a_path_one_after_another_make_the_robot_forget_its_bump
     assert summary['unreachable_targets'] <= 10
 
 
+def test_a_robot_pressed_against_a_wall_plans_its_way_off_it() -> None:
+    """explore_bench/corner start 2, DFS: blocked against a wall that a pose error drew a few
+    centimetres into the robot, it stood on a free cell cut off from every traversable one,
+    and 25 targets in turn were marked unreachable (coverage 0.977)."""
+    summary = _dfs_summary_on_shared_map('explore_bench/corner.yaml', 2)
+    assert summary['completed']
+    assert summary['coverage'] > 0.99
+    assert summary['unreachable_targets'] <= 3
+
+
 def test_a_robot_blocked_off_its_node_map_plans_from_the_map_it_stands_on() -> None:
     """Hall start 9, DFS, seed 1: blocked 22 m along a 26 m path, the robot stood outside its
     current node's map; every leg started off the grid, and 12 targets in turn were marked
