@@ -965,9 +965,8 @@ class Explorer:
         states: NDArray[np.int8],
     ) -> bool:
         """Eq. 5: the node's frontier cell is free on ``grid`` and the window's entropy is low."""
-        xy = transform_points(inverse(grid_in_root), self._frontier_point(node))
-        cell = grid.world_to_cell(xy)[0]
-        if not grid.inside(cell[None, :])[0] or states[cell[0], cell[1]] != FREE:
+        cell = _cell_on(grid, grid_in_root, self._frontier_point(node))
+        if cell is None or states[cell[0], cell[1]] != FREE:
             return False
         h = grid.window_entropy(cell, self.config.known.entropy_window)  # eq. 5
         return h < self.config.known.entropy_limit
@@ -1006,11 +1005,10 @@ class Explorer:
         xy = self._poses()[node][:2]
         least = None
         for mid, rec in self.tree.maps.items():
-            grid = rec.grid
-            cell = grid.world_to_cell(transform_points(inverse(self._map_in_root(mid)), xy))[0]
-            if not grid.inside(cell[None, :])[0]:
+            cell = _cell_on(rec.grid, self._map_in_root(mid), xy)
+            if cell is None:
                 continue
-            unknown = visible_unknown(self._map_states(mid), cell, self._view_beams(grid))
+            unknown = visible_unknown(self._map_states(mid), cell, self._view_beams(rec.grid))
             least = unknown if least is None else min(least, unknown)
         if least is None:
             return False
@@ -1572,9 +1570,7 @@ class Explorer:
         """Whether map ``map_id``'s grid spans the root-frame point ``xy`` (2,)."""
         if map_id is None:
             return False
-        grid = self.tree.maps[map_id].grid
-        cell = grid.world_to_cell(transform_points(inverse(self._map_in_root(map_id)), xy))
-        return bool(grid.inside(cell)[0])
+        return _cell_on(self.tree.maps[map_id].grid, self._map_in_root(map_id), xy) is not None
 
     def _maps_for_hop(self, a: int, b: int) -> list[int]:
         """The maps to try for the hop ``a -> b``: a's, the parents' (siblings), b's."""
@@ -1638,6 +1634,15 @@ class Explorer:
 
     def _count_closures(self, kind: str) -> int:
         return sum(1 for c in self.loop_closures if c.kind == kind)
+
+
+def _cell_on(
+    grid: LocalGrid, grid_in_root: NDArray[np.float64], xy: NDArray[np.float64]
+) -> NDArray[np.int64] | None:
+    """The ``[row, col]`` cell (2,) of ``grid`` (placed at ``grid_in_root`` (3,)) holding the
+    root-frame point ``xy`` (2,), or None when the grid does not span it."""
+    cell = grid.world_to_cell(transform_points(inverse(grid_in_root), xy))
+    return cell[0] if grid.inside(cell)[0] else None
 
 
 def _astar_near(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 
 import numpy as np
+import pytest
 from test_scan_matching import raycast, room_segments
 
 from frontier_tree_explorer.core import pose_graph, processes
@@ -221,13 +222,18 @@ def test_a_match_made_ahead_holds_near_the_pose_it_was_matched_from_then_near_it
     assert plain.recall(near_guess) == [None]
 
 
-def test_matching_ahead_that_cannot_start_leaves_every_pair_to_the_refinement(
-    monkeypatch, caplog
-):
-    def no_processes(*_args, **_kwargs):
+@pytest.fixture
+def no_processes(monkeypatch):
+    """No process pool starts (``OSError('no more processes')``)."""
+
+    def refuse(*_args, **_kwargs):
         raise OSError('no more processes')
 
-    monkeypatch.setattr(pose_graph.concurrent.futures, 'ProcessPoolExecutor', no_processes)
+    monkeypatch.setattr(pose_graph.concurrent.futures, 'ProcessPoolExecutor', refuse)
+
+
+@pytest.mark.usefixtures('no_processes')
+def test_matching_ahead_that_cannot_start_leaves_every_pair_to_the_refinement(caplog):
     truth = _in_root(TRUE_POSES)
     clouds = _clouds(_room(), TRUE_POSES)
     ahead = MatchAhead(MatchSettings(_WIDE))
@@ -250,13 +256,8 @@ def test_a_scan_added_to_a_scan_set_replaces_the_one_held_and_its_features():
     assert set(scans.clouds) == {0, 1} and scans.free_endpoints[1].shape == (1, 2)
 
 
-def test_matching_falls_back_to_this_process_when_the_processes_cannot_start(
-    monkeypatch, caplog
-):
-    def no_processes(*_args, **_kwargs):
-        raise OSError('no more processes')
-
-    monkeypatch.setattr(pose_graph.concurrent.futures, 'ProcessPoolExecutor', no_processes)
+@pytest.mark.usefixtures('no_processes')
+def test_matching_falls_back_to_this_process_when_the_processes_cannot_start(caplog):
     truth = _in_root(TRUE_POSES)
     scans = ScanSet(_clouds(_room(), TRUE_POSES))
     start = _perturbed(truth, np.random.default_rng(3))
