@@ -246,6 +246,32 @@ def test_matching_ahead_that_cannot_start_leaves_every_pair_to_the_refinement(ca
                       match_constraints(truth, scans, _WIDE))
 
 
+def test_a_match_ahead_process_that_dies_leaves_its_pairs_to_the_refinement(caplog):
+    import os
+    import signal
+
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
+    pairs = close_pairs(truth, 10.0)
+    ahead = MatchAhead(MatchSettings(_WIDE))
+    try:
+        assert ahead.submit(truth, clouds, {}, pairs[:1]) == 1
+        ahead.memory()  # the first pair matched: the process runs
+        for process in list(ahead._executor._processes.values()):
+            os.kill(process.pid, signal.SIGKILL)
+        with caplog.at_level(logging.WARNING):
+            ahead.submit(truth, clouds, {}, pairs)  # handed over, or refused: the pool broke
+            memory = ahead.memory()
+    finally:
+        ahead.close()
+    assert 'matching ahead in another process failed' in caplog.text
+    assert ahead.matched == 1
+    assert ahead.submit(truth, clouds, {}, pairs) == 0  # not tried again
+    scans = ScanSet(clouds)
+    _same_constraints(match_constraints(truth, scans, _WIDE, memory=memory),
+                      match_constraints(truth, scans, _WIDE))
+
+
 def test_a_scan_added_to_a_scan_set_replaces_the_one_held_and_its_features():
     clouds = _clouds(_room(), TRUE_POSES)
     scans = ScanSet({0: clouds[0]})
