@@ -109,7 +109,6 @@ class ScanSet:
         clouds: Mapping[int, NDArray[np.float64]],
         free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
     ) -> None:
-        # finite only: the normals computed once must fit ICP's input
         self.clouds: dict[int, NDArray[np.float64]] = {}
         self.free_endpoints: dict[int, NDArray[np.float64] | None] = {}
         self._features: dict[int, ScanFeatures] = {}
@@ -231,8 +230,9 @@ class MatchMemory:
     the pose moved less than a match's deviation.
     """
 
-    def __init__(self, ahead: Mapping[tuple[int, int], PairMatch] | None = None) -> None:
-        self._last: dict[tuple[int, int], PairMatch] = dict(ahead or {})
+    def __init__(self, last: Mapping[tuple[int, int], PairMatch] | None = None) -> None:
+        """``last``: each pair's match found before (``MatchAhead.memory``), if any."""
+        self._last: dict[tuple[int, int], PairMatch] = dict(last or {})
 
     def recall(
         self, jobs: Sequence[tuple[int, int, NDArray[np.float64]]]
