@@ -234,13 +234,13 @@ class Explorer:
         self._nearest = _NearestFrontier(self.config) if self._strategy is None else None
         refine = self.config.refine
         parallel = processes.worker_count(refine.workers) > 1
+        self._ahead: pose_graph.MatchAhead | None = None
         if self._nearest is None and refine.enabled and parallel:
             # the final map's matching processes then start at once (``MatchWorkers``)
             processes.start_process_server()
-        self._ahead = None
-        if self._nearest is None and refine.enabled and parallel and refine.match_ahead:
-            self._ahead = pose_graph.MatchAhead(pose_graph.MatchSettings(
-                refine, self.config.loop_closing.correspondence_distance))
+            if refine.match_ahead:
+                self._ahead = pose_graph.MatchAhead(pose_graph.MatchSettings(
+                    refine, self.config.loop_closing.correspondence_distance))
 
     # ------------------------------------------------------------------ public API
 
