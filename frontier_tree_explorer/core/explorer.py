@@ -480,7 +480,14 @@ class Explorer:
         # ones that moved since
         memory = pose_graph.MatchMemory() if self._ahead is None else self._ahead.memory()
         refined = everything
-        with pose_graph.MatchWorkers(scans, settings, count) as workers:
+        # the match-ahead process holds every scan's features: it and this process match the
+        # pairs instead of new processes (``pose_graph.SharedMatching``)
+        workers = (
+            pose_graph.SharedMatching(self._ahead, scans, settings)
+            if self._ahead is not None and self._ahead.running
+            else pose_graph.MatchWorkers(scans, settings, count)
+        )
+        with workers:
             for _ in range(cfg.refine.rounds):
                 # each round's ICP starts from the last round's poses: from the IEKF's, ICP
                 # stopped a degree short on pairs 1-2 degrees off (hall start 0, nodes 0-4);

@@ -26,6 +26,7 @@ corridor's length stays free), so a corridor match cannot pull nodes along the c
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import dataclasses
 import logging
@@ -71,6 +72,10 @@ CHUNKS_PER_PROCESS = 4
 KEEP_SHARE = 0.5
 # ``MatchAhead``: scans with fewer finite points are not matched (as in ``match_constraints``)
 MIN_SCAN_POINTS = 10
+# ``SharedMatching``: the pairs go out in parts of this many, and the match-ahead process holds
+# this many parts at a time (one it matches, one waiting, so that it does not idle)
+SHARE_PART = 16
+SHARE_QUEUED = 2
 
 LOG = logging.getLogger(__name__)
 
@@ -153,7 +158,7 @@ def match_constraints(
     free_endpoints: Mapping[int, NDArray[np.float64] | None] | None = None,
     correspondence_distance: float = 0.1,
     pairs: Sequence[tuple[int, int]] | None = None,
-    workers: MatchWorkers | None = None,
+    workers: MatchWorkers | SharedMatching | None = None,
     memory: MatchMemory | None = None,
 ) -> list[Constraint]:
     """Match ``pairs`` of scans (every two closer than ``max_pair_distance`` when None).
@@ -168,9 +173,9 @@ def match_constraints(
     degrees off) and the matches passed on the points of the two faces; room_with_corner start
     2 kept its final map 8.6 cm off the truth (coverage 0.969), 1.4 cm with faces (0.990).
     ``workers`` (made for the same scans and settings, else ``ValueError``) match the pairs in
-    other processes; the constraints are the same. ``memory`` (one per refinement) keeps each
-    pair's match and hands back the ones still valid (``MatchMemory``) instead of matching them
-    again.
+    other processes (``MatchWorkers``, ``SharedMatching``); the constraints are the same.
+    ``memory`` (one per refinement) keeps each pair's match and hands back the ones still valid
+    (``MatchMemory``) instead of matching them again.
     """
     scans = clouds if isinstance(clouds, ScanSet) else ScanSet(clouds, free_endpoints)
     ids = sorted(
@@ -480,7 +485,7 @@ class MatchAhead:
             with processes.main_script_hidden():  # the process starts here
                 future = self._executor.submit(_match_ahead_jobs, scans, jobs)
         except (OSError, RuntimeError, concurrent.futures.process.BrokenProcessPool) as exc:
-            self._fail(exc)
+            self.fail(exc)
             return 0
         self._sent.update(new)
         self._submitted.update((i, j) for i, j, _ in jobs)
@@ -496,7 +501,7 @@ class MatchAhead:
             except concurrent.futures.CancelledError:  # closed before it ran
                 continue
             except (OSError, RuntimeError, concurrent.futures.process.BrokenProcessPool) as exc:
-                self._fail(exc)
+                self.fail(exc)
                 break
             for (i, j, guess), constraint in zip(jobs, found, strict=True):
                 self._found[(i, j)] = PairMatch(guess, constraint, ahead=True)
@@ -507,6 +512,28 @@ class MatchAhead:
         """How many pairs the process has matched (after ``memory``)."""
         return len(self._found)
 
+    @property
+    def running(self) -> bool:
+        """Whether the process runs and takes pairs (started, not closed, not failed)."""
+        return self._executor is not None and not self._stopped
+
+    def holds(self, i: int, j: int) -> bool:
+        """Whether the process holds both scans ``i`` and ``j`` and can match them."""
+        return self.running and i in self._usable and j in self._usable
+
+    def match_part(
+        self, jobs: Sequence[tuple[int, int, NDArray[np.float64]]]
+    ) -> concurrent.futures.Future | None:
+        """Hand ``match_pair`` of each ``(i, j, guess)`` job (scans it ``holds``) to the
+        process; the future of their constraints in order, or None if it cannot take them."""
+        if not self.running:
+            return None
+        try:
+            return self._executor.submit(_match_jobs, jobs)
+        except (RuntimeError, concurrent.futures.process.BrokenProcessPool) as exc:
+            self.fail(exc)
+            return None
+
     def close(self) -> None:
         """Stop the process for good: what it found stays for ``memory``, the pairs it had not
         matched yet are left to the refinement, and ``submit`` does nothing any more."""
@@ -515,11 +542,106 @@ class MatchAhead:
             self._executor.shutdown(cancel_futures=True)
             self._executor = None
 
-    def _fail(self, exc: BaseException) -> None:
+    def fail(self, exc: BaseException) -> None:
+        """Log the process's failure ``exc`` and stop it: its pending pairs are dropped."""
+        if self._stopped:  # closed, or a failure already logged
+            return
         LOG.warning('matching ahead in another process failed (%s); the refinement matches '
                     'those pairs', exc)
         self._pending = []
         self.close()
+
+
+class SharedMatching:
+    """A refinement's pairs matched in the match-ahead process and in this one at once.
+
+    At the end of an exploration with ``refine.match_ahead`` the process of ``MatchAhead``
+    holds every scan with its features, and this process has nothing else to do while the
+    refinement matches. Instead of starting ``MatchWorkers`` (each process imports this
+    package, reads the scans and computes their features again: on the hall about a second of
+    a 2.1-3.0 s refinement), the pairs are cut into parts of ``SHARE_PART``: the process takes
+    parts from the front, ``SHARE_QUEUED`` at a time, and this process matches from the back
+    until none is left, and first the parts with a scan the process does not hold. Each part's
+    constraints come back in pair order, so they are those of one process; a process that fails
+    is logged (``MatchAhead.fail``) and its parts are matched here. Same interface as
+    ``MatchWorkers`` (``match``, ``settings``, ``scans``, a ``with`` block that stops nothing:
+    the explorer closes the match-ahead process).
+    """
+
+    def __init__(self, ahead: MatchAhead, scans: ScanSet, settings: MatchSettings) -> None:
+        self._ahead = ahead
+        self._scans = scans
+        self._settings = settings
+
+    @property
+    def settings(self) -> MatchSettings:
+        """What the pairs are matched with."""
+        return self._settings
+
+    @property
+    def scans(self) -> ScanSet:
+        """The scans matched in this process."""
+        return self._scans
+
+    def match(
+        self, jobs: Sequence[tuple[int, int, NDArray[np.float64]]]
+    ) -> list[Constraint | None]:
+        """``match_pair`` of each ``(i, j, guess)`` job, in order."""
+        parts = [list(jobs[k:k + SHARE_PART]) for k in range(0, len(jobs), SHARE_PART)]
+        found: list[list[Constraint | None] | None] = [None] * len(parts)
+        shared = [all(self._ahead.holds(i, j) for i, j, _ in part) for part in parts]
+        here = [k for k, ok in enumerate(shared) if not ok]
+        queue = collections.deque(k for k, ok in enumerate(shared) if ok)
+        running: dict[int, concurrent.futures.Future] = {}
+        while here or queue or running:
+            self._collect(running, found, here, wait=not (here or queue))
+            while queue and len(running) < SHARE_QUEUED and self._ahead.running:
+                k = queue.popleft()
+                future = self._ahead.match_part(parts[k])
+                if future is None:
+                    here.append(k)
+                    break
+                running[k] = future
+            k = here.pop() if here else queue.pop() if queue else None
+            if k is not None:
+                found[k] = [match_pair(self._scans, i, j, guess, self._settings)
+                            for i, j, guess in parts[k]]
+        return [c for part in found for c in part]
+
+    def _collect(
+        self,
+        running: dict[int, concurrent.futures.Future],
+        found: list[list[Constraint | None] | None],
+        here: list[int],
+        *,
+        wait: bool,
+    ) -> None:
+        """Take the process's finished parts into ``found`` (after waiting for one if
+        ``wait``); a part it failed on, and those it still held, go to ``here``."""
+        if not running:
+            return
+        if wait:
+            concurrent.futures.wait(running.values(),
+                                    return_when=concurrent.futures.FIRST_COMPLETED)
+        for k, future in list(running.items()):
+            if not future.done():
+                continue
+            del running[k]
+            try:
+                found[k] = future.result()
+            except (OSError, RuntimeError, concurrent.futures.CancelledError,
+                    concurrent.futures.process.BrokenProcessPool) as exc:
+                self._ahead.fail(exc)
+                here.append(k)
+        if not self._ahead.running:
+            here.extend(running)
+            running.clear()
+
+    def __enter__(self) -> SharedMatching:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        """Nothing to stop: the match-ahead process is the explorer's (``Explorer.close``)."""
 
 
 def _start_ahead(settings: MatchSettings) -> None:

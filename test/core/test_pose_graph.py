@@ -475,3 +475,92 @@ def test_matching_processes_do_not_run_an_unguarded_main_script_again(tmp_path) 
     assert out.stdout.count('top level ran') == 1, out.stdout + out.stderr
     assert 'matched in processes True' in out.stdout
     assert 'failed' not in out.stderr
+
+
+def _ahead_holding(clouds, poses, pairs):
+    """A running ``MatchAhead`` that holds the scans of ``pairs`` (all matched once)."""
+    processes.start_process_server()
+    ahead = MatchAhead(MatchSettings(_WIDE))
+    assert ahead.submit(poses, clouds, {}, pairs) == len(pairs)
+    ahead.memory()
+    return ahead
+
+
+def test_pairs_shared_with_the_match_ahead_process_are_the_constraints_matched_here(
+    monkeypatch,
+):
+    """``SharedMatching``: the process and this one share the pairs; the same constraints in
+    the same order as one process, and this process matches only part of them."""
+    monkeypatch.setattr(pose_graph, 'SHARE_PART', 2)
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
+    start = _perturbed(truth, np.random.default_rng(5))
+    pairs = close_pairs(start, _WIDE.max_pair_distance)
+    ahead = _ahead_holding(clouds, start, pairs)
+    matched_here = []
+    match_pair = pose_graph.match_pair
+
+    def counting(scans, i, j, guess, settings):
+        matched_here.append((i, j))
+        return match_pair(scans, i, j, guess, settings)
+
+    try:
+        scans = ScanSet(clouds)
+        shared = pose_graph.SharedMatching(ahead, scans, MatchSettings(_WIDE))
+        monkeypatch.setattr(pose_graph, 'match_pair', counting)
+        with shared:
+            found = match_constraints(start, scans, _WIDE, pairs=pairs, workers=shared)
+        assert ahead.running  # the explorer stops it, not the refinement
+        monkeypatch.setattr(pose_graph, 'match_pair', match_pair)
+        here = match_constraints(start, scans, _WIDE, pairs=pairs)
+    finally:
+        ahead.close()
+    assert len(here) >= 8
+    assert [(c.i, c.j) for c in found] == [(c.i, c.j) for c in here]
+    _same_constraints(found, here)
+    assert len(matched_here) < len(pairs)
+
+
+def test_pairs_with_a_scan_the_match_ahead_process_lacks_are_matched_here(monkeypatch):
+    monkeypatch.setattr(pose_graph, 'SHARE_PART', 1)
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
+    pairs = close_pairs(truth, 10.0)
+    held = [(i, j) for i, j in pairs if 5 not in (i, j)]
+    ahead = _ahead_holding({n: c for n, c in clouds.items() if n != 5}, truth, held)
+    try:
+        assert not ahead.holds(0, 5)
+        scans = ScanSet(clouds)
+        shared = pose_graph.SharedMatching(ahead, scans, MatchSettings(_WIDE))
+        found = match_constraints(truth, scans, _WIDE, pairs=pairs, workers=shared)
+    finally:
+        ahead.close()
+    here = match_constraints(truth, ScanSet(clouds), _WIDE, pairs=pairs)
+    assert any(5 in (c.i, c.j) for c in here)
+    _same_constraints(found, here)
+
+
+def test_a_match_ahead_process_that_dies_while_sharing_leaves_its_parts_here(
+    caplog, monkeypatch,
+):
+    import os
+    import signal
+
+    monkeypatch.setattr(pose_graph, 'SHARE_PART', 1)
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
+    pairs = close_pairs(truth, 10.0)
+    ahead = _ahead_holding(clouds, truth, pairs)
+    for process in list(ahead._executor._processes.values()):
+        os.kill(process.pid, signal.SIGKILL)
+    try:
+        scans = ScanSet(clouds)
+        shared = pose_graph.SharedMatching(ahead, scans, MatchSettings(_WIDE))
+        with caplog.at_level(logging.WARNING):
+            found = match_constraints(truth, scans, _WIDE, pairs=pairs, workers=shared)
+    finally:
+        ahead.close()
+    assert 'matching ahead in another process failed' in caplog.text
+    assert caplog.text.count('matching ahead in another process failed') == 1
+    assert not ahead.running
+    _same_constraints(found, match_constraints(truth, ScanSet(clouds), _WIDE, pairs=pairs))
