@@ -8,8 +8,9 @@ Each map's runs land in ``OUT/<map>/`` (``table.md``, ``results.json``, the cove
 ``frontier-tree-bench`` writes them; a map whose ``results.json`` is already there is not run
 again (``--rerun`` runs it anyway), so an interrupted run resumes. At the end (or with
 ``--summary-only``) it prints, per map and strategy: runs completed, coverage mean and lowest,
-runs at coverage >= 0.99 (and at the true poses, the exploration apart from pose errors), runs
-ending with one local map, and the mean travel. The targets
+runs at coverage >= 0.99 (and at the true poses, the exploration apart from pose errors; and
+with the map placed by its best rigid fit onto the truth, its shape apart from a small turn or
+shift about the start), runs ending with one local map, and the mean travel. The targets
 (every run completed with coverage >= 0.99, BFS with one local map) are checked, not assumed.
 Several hours on two cores for all maps from 10 starts; the figures are medians or counts.
 """
@@ -49,18 +50,26 @@ def _label(map_arg: str) -> str:
     return map_arg if path.suffix != '.yaml' else f'{path.parent.name}_{path.stem}'
 
 
+def _count_at_target(values: list, runs: int) -> str:
+    """``'k/runs'`` of the ``values`` at the coverage target; '-' when a run has none (results
+    written before the key existed)."""
+    if not values or not all(isinstance(v, float) for v in values):
+        return '-'
+    return f'{sum(1 for v in values if v >= COVERAGE_TARGET)}/{runs}'
+
+
 def summarize(out_dir: Path, labels: list[str]) -> tuple[str, bool]:
     """The summary table over ``out_dir/<label>/results.json``, and whether all targets hold."""
     rows = [
         '| map | strategy | completed | coverage mean / lowest | >= 0.99 | >= 0.99 at true poses '
-        '| one map | travel [m] |',
-        '|---|---|---|---|---|---|---|---|',
+        '| >= 0.99 map fitted | one map | travel [m] |',
+        '|---|---|---|---|---|---|---|---|---|',
     ]
     ok = True
     for label in labels:
         path = out_dir / label / 'results.json'
         if not path.is_file():
-            rows.append(f'| {label} | - | not run | | | | | |')
+            rows.append(f'| {label} | - | not run | | | | | | |')
             ok = False
             continue
         results = json.loads(path.read_text())
@@ -71,18 +80,16 @@ def summarize(out_dir: Path, labels: list[str]) -> tuple[str, bool]:
             cov = [float(s['coverage']) for s in good]
             at_target = sum(1 for c in cov if c >= COVERAGE_TARGET)
             # results written before the key existed have none: '-'
-            true_cov = [s.get('coverage_true_poses') for s in good]
-            at_true = (
-                f'{sum(1 for c in true_cov if c >= COVERAGE_TARGET)}/{len(runs)}'
-                if true_cov and all(isinstance(c, float) for c in true_cov) else '-'
-            )
+            at_true = _count_at_target([s.get('coverage_true_poses') for s in good], len(runs))
+            at_fitted = _count_at_target([s.get('coverage_fitted') for s in good], len(runs))
             one_map = sum(1 for s in good if s['local_maps_final'] == 1)
             travel = sum(float(s['travel_distance_m']) for s in good) / max(len(good), 1)
             low = min(cov) if cov else float('nan')
             mean = sum(cov) / len(cov) if cov else float('nan')
             rows.append(
                 f'| {label} | {strategy} | {done}/{len(runs)} | {mean:.3f} / {low:.3f} | '
-                f'{at_target}/{len(runs)} | {at_true} | {one_map}/{len(runs)} | {travel:.0f} |'
+                f'{at_target}/{len(runs)} | {at_true} | {at_fitted} | {one_map}/{len(runs)} | '
+                f'{travel:.0f} |'
             )
             ok &= done == len(runs) and at_target == len(runs)
             if strategy == 'bfs':

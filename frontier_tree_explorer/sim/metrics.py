@@ -139,6 +139,33 @@ def coverage(
     return float(np.count_nonzero(states[mask] == FREE)) / total
 
 
+def rigid_fit(
+    source: ArrayLike, target: ArrayLike, *, trim: float = 3.0
+) -> NDArray[np.float64]:
+    """The rigid transform (3,) ``(x, y, theta)`` that best maps ``source`` (N, 2) onto
+    ``target`` (N, 2) points [m]: least squares (Kabsch), then once more on the points whose
+    residual is at most ``trim`` times the median, so that a few far-off nodes do not turn it.
+
+    Written here: scipy's ``Rotation.align_vectors`` is for 3D rotations without translation.
+    """
+    src = np.asarray(source, dtype=float).reshape(-1, 2)
+    dst = np.asarray(target, dtype=float).reshape(-1, 2)
+    if len(src) < 2:
+        return np.zeros(3)
+    keep = np.ones(len(src), dtype=bool)
+    for _ in range(2):
+        a, b = src[keep], dst[keep]
+        ca, cb = a.mean(axis=0), b.mean(axis=0)
+        h = (a - ca).T @ (b - cb)  # cross-covariance (2, 2)
+        theta = float(np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1]))
+        c, s = np.cos(theta), np.sin(theta)
+        rot = np.array([[c, -s], [s, c]])
+        shift = cb - rot @ ca
+        residual = np.hypot(*(src @ rot.T + shift - dst).T)
+        keep = residual <= trim * max(float(np.median(residual)), 1e-9)
+    return np.array([shift[0], shift[1], theta])
+
+
 def map_iou(
     final: LocalGrid,
     map_pose_in_world: ArrayLike,

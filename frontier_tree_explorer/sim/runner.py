@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from frontier_tree_explorer.core import processes
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import Decision, Explorer, Observation
-from frontier_tree_explorer.core.geometry import as_pose, relative, wrap_angle
+from frontier_tree_explorer.core.geometry import as_pose, compose, relative, wrap_angle
 from frontier_tree_explorer.core.grid import LocalGrid
 from frontier_tree_explorer.core.scan import PoseInterpolator, merge_scans
 from frontier_tree_explorer.sim import metrics
@@ -87,6 +87,31 @@ class RunResult:
             self.explorer, self.config, self.ground_truth, self.start_pose, self.mappable,
             self.scan_truth,
         )
+
+    @functools.cached_property
+    def fitted_coverage(self) -> float:
+        """Coverage of the final map placed by the best rigid fit of its node positions onto
+        their true ones (``metrics.rigid_fit``) instead of at the start pose; NaN for the
+        nearest-frontier baseline.
+
+        A diagnostic, like ``true_pose_coverage``: a map whose shape is right but which is
+        turned by a tenth of a degree about the start, or moved 3 cm (the root's own pose
+        against the rest is the graph's weakest link), loses whole rows of cells along the
+        walls 30 m away from ``coverage``; here it does not. What ``coverage`` loses beyond
+        this is the map's shape.
+        """
+        if self.ground_truth is None or self.config is None or self.mappable is None:
+            return float('nan')
+        poses = self.explorer.node_poses()
+        ids = [n for n in self.node_truth if n in poses]
+        if len(ids) < 2:
+            return float('nan')
+        fit = metrics.rigid_fit(
+            [poses[n][:2] for n in ids],
+            [relative(self.start_pose, self.node_truth[n])[:2] for n in ids],
+        )
+        return _coverage(self.explorer, self.config, self.ground_truth,
+                         compose(self.start_pose, fit), self.mappable)
 
 
 def observe(sim: Simulator, config: ExplorerConfig) -> Observation:

@@ -10,7 +10,10 @@ coverage, the coverage at the true poses, ``local_maps_final``, completed and wa
 and strategy and their means, and the BFS vs DFS comparison (mean travel ratio, starts where BFS
 travels less). The coverage at the true poses (``coverage_true_poses``, a key the summaries in
 ``results.json`` have beyond ``summary.json``'s) scores the same scans drawn at the nodes' true
-poses (``RunResult.true_pose_coverage``): what the exploration saw, apart from pose errors. Writes
+poses (``RunResult.true_pose_coverage``): what the exploration saw, apart from pose errors; the
+fitted coverage (``coverage_fitted``) scores the final map placed by the best rigid fit of its
+nodes onto their true positions (``RunResult.fitted_coverage``): its shape, apart from a small
+turn or shift of the whole map about the start. Writes
 ``OUT/table.md``, ``OUT/results.json`` (every summary, its coverage curve, or its error) and
 ``OUT/coverage_vs_distance.png`` (coverage against distance travelled: the mean over the starts
 of each strategy, each run's curve held at its last value once it has stopped). Exit code 0;
@@ -67,6 +70,7 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ('false_loop_closings', 'false LC', '{:.1f}'),
     ('coverage', 'coverage', '{:.3f}'),
     ('coverage_true_poses', 'coverage at true poses', '{:.3f}'),
+    ('coverage_fitted', 'coverage, map fitted', '{:.3f}'),
     ('local_maps_final', 'local maps', '{:.1f}'),
     ('completed', 'completed', '{}'),
     ('wall_time_s', 'wall [s]', '{:.1f}'),
@@ -116,7 +120,8 @@ def run_job(gt: Any, job: Job) -> Outcome:
             gt, job.config, np.asarray(job.start_pose), coverage_every=job.coverage_every
         )
         summary = summary_dict(result.summary) | {
-            'coverage_true_poses': float(result.true_pose_coverage)
+            'coverage_true_poses': float(result.true_pose_coverage),
+            'coverage_fitted': float(result.fitted_coverage),
         }
         curve = [[float(d), float(c)] for d, c in result.coverage_curve]
     except Exception as exc:  # recorded as a failed run; the bench goes on
