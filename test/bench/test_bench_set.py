@@ -25,12 +25,14 @@ def test_benchmark_set_reads_the_first_table_only(tmp_path: Path) -> None:
 
 def _run(
     strategy: str, coverage: float, maps: int = 1, completed: bool = True,
-    true_poses: float | None = None,
+    true_poses: float | None = None, fitted: float | None = None,
 ) -> dict:
     summary = {'completed': completed, 'coverage': coverage, 'local_maps_final': maps,
                'travel_distance_m': 100.0}
     if true_poses is not None:
         summary['coverage_true_poses'] = true_poses
+    if fitted is not None:
+        summary['coverage_fitted'] = fitted
     return {'strategy': strategy, 'ok': True, 'summary': summary}
 
 
@@ -42,14 +44,15 @@ def test_summarize_checks_every_target(tmp_path: Path) -> None:
     }))
     table, ok = bench_set.summarize(tmp_path, ['good'])
     assert ok  # DFS may end with several maps; BFS may not
-    # results without the coverage at the true poses show '-' for it
-    assert '| good | bfs | 2/2 | 0.993 / 0.991 | 2/2 | - | 2/2 | 100 |' in table
+    # results without the coverage at the true poses or fitted show '-' for it
+    assert '| good | bfs | 2/2 | 0.993 / 0.991 | 2/2 | - | - | 2/2 | 100 |' in table
     (tmp_path / 'low').mkdir()
     (tmp_path / 'low' / 'results.json').write_text(json.dumps({
         'strategies': ['bfs'],
-        'runs': [_run('bfs', 0.98, true_poses=0.999), _run('bfs', 0.995, maps=2, true_poses=0.98)],
+        'runs': [_run('bfs', 0.98, true_poses=0.999, fitted=0.995),
+                 _run('bfs', 0.995, maps=2, true_poses=0.98, fitted=0.98)],
     }))
-    assert '| low | bfs | 2/2 | 0.988 / 0.980 | 1/2 | 1/2 | 1/2 | 100 |' in bench_set.summarize(
-        tmp_path, ['low'])[0]
+    assert '| low | bfs | 2/2 | 0.988 / 0.980 | 1/2 | 1/2 | 1/2 | 1/2 | 100 |' in (
+        bench_set.summarize(tmp_path, ['low'])[0])
     assert not bench_set.summarize(tmp_path, ['low'])[1]
     assert not bench_set.summarize(tmp_path, ['missing'])[1]  # a map not run is not a pass

@@ -15,6 +15,7 @@ from frontier_tree_explorer.sim.metrics import (
     coverage,
     ground_truth_grid,
     map_iou,
+    rigid_fit,
     states_on_ground_truth,
 )
 
@@ -163,3 +164,14 @@ def test_mappable_cells_are_those_ray_cast_scans_cross() -> None:
     cast = seen.log_odds < 0
     assert cast.sum() > 1000 and not cast.all()
     np.testing.assert_array_equal(fast, cast)
+
+
+def test_rigid_fit_finds_the_transform_and_ignores_a_far_point() -> None:
+    rng = np.random.default_rng(0)
+    source = rng.uniform(-5.0, 5.0, (20, 2))
+    truth = np.array([1.0, -2.0, 0.3])
+    target = transform_points(truth, source)
+    np.testing.assert_allclose(rigid_fit(source, target), truth, atol=1e-9)
+    target[0] += [3.0, 0.0]  # one node 3 m off
+    np.testing.assert_allclose(rigid_fit(source, target), truth, atol=1e-9)
+    np.testing.assert_array_equal(rigid_fit(source[:1], target[:1]), np.zeros(3))

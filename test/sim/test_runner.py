@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from frontier_tree_explorer.core.config import ExplorerConfig
-from frontier_tree_explorer.core.geometry import relative
+from frontier_tree_explorer.core.geometry import compose, relative
+from frontier_tree_explorer.sim import runner
 from frontier_tree_explorer.sim.maps import load_map, start_poses
 from frontier_tree_explorer.sim.runner import (
     SUMMARY_KEYS,
@@ -44,9 +46,11 @@ def test_small_room_is_explored_with_noise(strategy: str) -> None:
         assert s['local_maps_final'] == 1
     if strategy == 'nearest':
         assert np.isnan(result.true_pose_coverage)  # it keeps no nodes to place
+        assert np.isnan(result.fitted_coverage)
     else:
         # the same scans at the true node poses: the room was seen whole
         assert result.true_pose_coverage >= 0.99
+        assert result.fitted_coverage >= 0.99
     assert s['travel_distance_cells'] == pytest.approx(s['travel_distance_m'] / 0.05)
     assert len(s['local_maps_per_step']) == s['decisions']
 
@@ -192,3 +196,17 @@ def test_the_pairs_matched_while_exploring_leave_the_final_map_as_matched_at_the
     assert poses.keys() == reference.keys()
     for n, pose in poses.items():
         np.testing.assert_allclose(pose, reference[n], atol=1e-3)
+
+
+def test_the_fitted_coverage_scores_the_maps_shape_not_where_its_frame_was_put() -> None:
+    """A map placed 7 cm and 0.6 degree off its start loses cells along every wall; fitted onto
+    the truth by its nodes it scores as the map placed right does."""
+    gt = load_map('small_room')
+    config = ExplorerConfig().replace(refine__workers=1)
+    start = start_poses(gt, 10, config.robot.radius)[3]
+    result = run_exploration(gt, config, start)
+    moved = dataclasses.replace(result, start_pose=compose(start, [0.07, -0.05, 0.01]))
+    off = runner._coverage(result.explorer, config, gt, moved.start_pose, result.mappable)
+    assert off < result.summary['coverage'] - 0.02
+    assert moved.fitted_coverage == pytest.approx(result.fitted_coverage, abs=0.002)
+    assert result.fitted_coverage >= result.summary['coverage'] - 0.002
