@@ -116,15 +116,18 @@ def test_small_bench_writes_table_results_and_curves(tmp_path: Path, capsys) -> 
     ]
     for run in runs:
         assert run['ok'], run['error']
-        # summary.json's keys and the coverage of the scans at the true node poses
-        assert list(run['summary']) == [*runner.SUMMARY_KEYS, 'coverage_true_poses']
+        # summary.json's keys, the coverage of the scans at the true node poses and fitted
+        assert list(run['summary']) == [
+            *runner.SUMMARY_KEYS, 'coverage_true_poses', 'coverage_fitted']
         assert run['summary']['coverage_true_poses'] >= 0.99
+        assert run['summary']['coverage_fitted'] >= 0.99
         assert run['summary']['strategy'] == run['strategy']
         assert len(run['coverage_curve']) >= 2  # coverage_every=1: one point per step at least
     assert set(results['means']) == {'bfs', 'dfs'}
     table = (tmp_path / 'table.md').read_text()
     assert table.count('| **mean** |') == 2
     assert '| coverage at true poses |' in table
+    assert '| coverage, map fitted |' in table
     assert 'BFS vs DFS' in table and 'BFS vs DFS' in out
     assert (tmp_path / 'coverage_vs_distance.png').read_bytes()[:8] == PNG_MAGIC
 
