@@ -187,6 +187,10 @@ class Explorer:
         self.loop_closures: list[LoopClosure] = []
         self.induced_failures = 0
         self.unreachable_targets = 0
+        # after the final refinement: the largest whitened residual of an actual edge or
+        # odometry link [standard deviations], and the ones past ``DISAGREEMENT_SIGMAS``
+        self.largest_edge_residual = 0.0
+        self.disagreements: list[pose_graph.Disagreement] = []
         self.local_maps_per_step: list[int] = []
         self.steps = 0
         self.complete = False
@@ -501,6 +505,7 @@ class Explorer:
                     refined, matches, tree_edges, self.tree.root
                 )
         self._refined = {n: refined[n] for n in nodes}
+        self._check_edges(refined, tree_edges)
         # a keyframe no match placed is drawn nowhere: odometry alone (the ROS node keeps them
         # untracked) could put its walls into the map a metre off
         matched = {n for c in matches for n in (c.i, c.j)}
@@ -509,6 +514,31 @@ class Explorer:
                  'keyframes (%d of them matched), %d edges and %d odometry links', len(matches),
                  dropped, len(nodes), len(keyframes), len(self._refined_keyframes), len(edges),
                  len(odometry))
+
+    def _check_edges(
+        self, refined: Mapping[int, NDArray[np.float64]],
+        edges: list[pose_graph.Constraint],
+    ) -> None:
+        """Log the edges the refined map does not keep (``pose_graph.disagreements``).
+
+        Not a warning: it does not tell a wrong map. On 80 runs of four maps (docs/RESULTS.md,
+        fifteenth session) the largest edge residual passed 10 standard deviations on 5, one
+        of them a wrong map (ipa_room_segmentation/lab_a DFS start 2, three matches slid 0.6 m
+        along a corridor); the other four maps were right (coverage 0.988 to 0.998) and an
+        arrival edge was off (lab_d DFS 0: 1.1 m), while 17 of the 18 maps with a wrong shape
+        (fitted coverage below 0.99) stayed below 10: median 5.5, against 4.7 on the others.
+        """
+        norms = pose_graph.residual_norms(refined, edges)
+        self.largest_edge_residual = float(norms.max()) if len(norms) else 0.0
+        self.disagreements = pose_graph.disagreements(refined, edges)
+        if not self.disagreements:
+            return
+        worst = self.disagreements[0]
+        LOG.info(
+            'the final map and odometry disagree on %d edges, the most on %d -> %d: %.0f '
+            'standard deviations (%.2f m, %.1f degrees)', len(self.disagreements), worst.i,
+            worst.j, worst.sigmas, worst.offset_m, math.degrees(worst.offset_rad),
+        )
 
     def _refinement_graph(self) -> _RefinementGraph:
         """The refinement's scans, poses and pairs as the nodes and keyframes stand now."""

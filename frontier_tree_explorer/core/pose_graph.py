@@ -76,6 +76,9 @@ MIN_SCAN_POINTS = 10
 # this many parts at a time (one it matches, one waiting, so that it does not idle)
 SHARE_PART = 16
 SHARE_QUEUED = 2
+# ``disagreements``: an edge whose whitened residual in the refined graph exceeds this many
+# standard deviations is logged (the map and the odometry there do not agree)
+DISAGREEMENT_SIGMAS = 10.0
 
 LOG = logging.getLogger(__name__)
 
@@ -812,6 +815,39 @@ def residual_norms(
     w = np.array([c.sqrt_information for c in constraints], dtype=float)
     err = relative_many(z, relative_many(pi, pj))
     return np.linalg.norm(np.einsum('kij,kj->ki', w, err), axis=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Disagreement:
+    """An edge ``i -> j`` the refined poses do not keep: its whitened residual ``sigmas``, and
+    how far the refined pose of ``j`` lies from the edge's [m] and turned from it [rad]."""
+
+    i: int
+    j: int
+    sigmas: float
+    offset_m: float
+    offset_rad: float
+
+
+def disagreements(
+    poses: Mapping[int, NDArray[np.float64]],
+    edges: Sequence[Constraint],
+    sigmas: float = DISAGREEMENT_SIGMAS,
+) -> list[Disagreement]:
+    """The ``edges`` whose whitened residual at ``poses`` exceeds ``sigmas``, largest first.
+
+    After ``solve`` the matches have placed the nodes; an odometry edge they pull far from
+    its own measurement means that the matches or the odometry are wrong there: a corridor's
+    matches slid along it, or a wheel that slipped.
+    """
+    norms = residual_norms(poses, edges)
+    out = []
+    for c, r in zip(edges, norms, strict=True):
+        if r > sigmas:
+            err = relative(c.z, relative(poses[c.i], poses[c.j]))
+            out.append(Disagreement(c.i, c.j, float(r), float(np.hypot(err[0], err[1])),
+                                    abs(float(wrap_angle(err[2])))))
+    return sorted(out, key=lambda d: -d.sigmas)
 
 
 def optimize(

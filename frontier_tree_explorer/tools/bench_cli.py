@@ -13,7 +13,9 @@ travels less). The coverage at the true poses (``coverage_true_poses``, a key th
 poses (``RunResult.true_pose_coverage``): what the exploration saw, apart from pose errors; the
 fitted coverage (``coverage_fitted``) scores the final map placed by the best rigid fit of its
 nodes onto their true positions (``RunResult.fitted_coverage``): its shape, apart from a small
-turn or shift of the whole map about the start. Writes
+turn or shift of the whole map about the start; ``edge_residual_max_sigmas`` is the largest
+whitened residual of an odometry edge in the refined map (``Explorer.largest_edge_residual``),
+large where the map and the odometry disagree. Writes
 ``OUT/table.md``, ``OUT/results.json`` (every summary, its coverage curve, or its error) and
 ``OUT/coverage_vs_distance.png`` (coverage against distance travelled: the mean over the starts
 of each strategy, each run's curve held at its last value once it has stopped). Exit code 0;
@@ -71,6 +73,7 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ('coverage', 'coverage', '{:.3f}'),
     ('coverage_true_poses', 'coverage at true poses', '{:.3f}'),
     ('coverage_fitted', 'coverage, map fitted', '{:.3f}'),
+    ('edge_residual_max_sigmas', 'largest edge residual [sigma]', '{:.1f}'),
     ('local_maps_final', 'local maps', '{:.1f}'),
     ('completed', 'completed', '{}'),
     ('wall_time_s', 'wall [s]', '{:.1f}'),
@@ -122,6 +125,7 @@ def run_job(gt: Any, job: Job) -> Outcome:
         summary = summary_dict(result.summary) | {
             'coverage_true_poses': float(result.true_pose_coverage),
             'coverage_fitted': float(result.fitted_coverage),
+            'edge_residual_max_sigmas': float(result.explorer.largest_edge_residual),
         }
         curve = [[float(d), float(c)] for d, c in result.coverage_curve]
     except Exception as exc:  # recorded as a failed run; the bench goes on

@@ -20,6 +20,7 @@ from frontier_tree_explorer.core.pose_graph import (
     PairMatch,
     ScanSet,
     close_pairs,
+    disagreements,
     edge_constraints,
     keyframe_pairs,
     match_constraints,
@@ -367,6 +368,25 @@ def test_edges_hold_nodes_without_matches_and_untouched_nodes_stay():
     np.testing.assert_allclose(refined[1], [1.1, 0.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(refined[2], poses[2])
     np.testing.assert_allclose(refined[0], np.zeros(3))
+
+
+def test_an_edge_the_matches_pull_away_from_is_reported_and_one_they_keep_is_not():
+    poses = {0: np.zeros(3), 1: np.array([1.0, 0.0, 0.0]), 2: np.array([2.0, 0.0, 0.0])}
+    edges = edge_constraints({
+        (0, 1): (np.array([1.0, 0.0, 0.0]), 1e-4 * np.eye(3)),
+        (1, 2): (np.array([1.0, 0.0, 0.0]), 1e-4 * np.eye(3)),
+    })
+    # a match (1 mm) that holds node 2 half a metre further: node 1 goes halfway with it
+    slid = Constraint(0, 2, np.array([2.5, 0.0, 0.0]), np.eye(3) / 0.001)
+    refined = optimize(poses, [slid, *edges], fixed=0)
+    found = disagreements(refined, edges)
+    assert sorted((d.i, d.j) for d in found) == [(0, 1), (1, 2)]
+    assert all(d.sigmas > 10.0 for d in found)
+    assert found[0].sigmas >= found[1].sigmas
+    np.testing.assert_allclose(sum(d.offset_m for d in found), 0.5, atol=0.02)
+    assert all(d.offset_rad < 1e-6 for d in found)
+    kept = Constraint(0, 2, np.array([2.0, 0.0, 0.0]), np.eye(3) / 0.001)
+    assert disagreements(optimize(poses, [kept, *edges], fixed=0), edges) == []
 
 
 def test_no_constraints_changes_nothing():

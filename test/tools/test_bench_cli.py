@@ -116,11 +116,15 @@ def test_small_bench_writes_table_results_and_curves(tmp_path: Path, capsys) -> 
     ]
     for run in runs:
         assert run['ok'], run['error']
-        # summary.json's keys, the coverage of the scans at the true node poses and fitted
+        # summary.json's keys, the coverage of the scans at the true node poses and fitted,
+        # and the refined map's largest edge residual
         assert list(run['summary']) == [
-            *runner.SUMMARY_KEYS, 'coverage_true_poses', 'coverage_fitted']
+            *runner.SUMMARY_KEYS, 'coverage_true_poses', 'coverage_fitted',
+            'edge_residual_max_sigmas']
         assert run['summary']['coverage_true_poses'] >= 0.99
         assert run['summary']['coverage_fitted'] >= 0.99
+        # a good map of a small room: the refinement keeps every edge (DISAGREEMENT_SIGMAS)
+        assert 0.0 < run['summary']['edge_residual_max_sigmas'] < 10.0
         assert run['summary']['strategy'] == run['strategy']
         assert len(run['coverage_curve']) >= 2  # coverage_every=1: one point per step at least
     assert set(results['means']) == {'bfs', 'dfs'}
@@ -128,6 +132,7 @@ def test_small_bench_writes_table_results_and_curves(tmp_path: Path, capsys) -> 
     assert table.count('| **mean** |') == 2
     assert '| coverage at true poses |' in table
     assert '| coverage, map fitted |' in table
+    assert '| largest edge residual [sigma] |' in table
     assert 'BFS vs DFS' in table and 'BFS vs DFS' in out
     assert (tmp_path / 'coverage_vs_distance.png').read_bytes()[:8] == PNG_MAGIC
 
