@@ -530,7 +530,7 @@ class Explorer:
         """
         norms = pose_graph.residual_norms(refined, edges)
         self.largest_edge_residual = float(norms.max()) if len(norms) else 0.0
-        self.disagreements = pose_graph.disagreements(refined, edges)
+        self.disagreements = pose_graph.disagreements(refined, edges, norms=norms)
         if not self.disagreements:
             return
         worst = self.disagreements[0]

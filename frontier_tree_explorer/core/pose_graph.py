@@ -833,14 +833,18 @@ def disagreements(
     poses: Mapping[int, NDArray[np.float64]],
     edges: Sequence[Constraint],
     sigmas: float = DISAGREEMENT_SIGMAS,
+    *,
+    norms: NDArray[np.float64] | None = None,
 ) -> list[Disagreement]:
     """The ``edges`` whose whitened residual at ``poses`` exceeds ``sigmas``, largest first.
 
     After ``solve`` the matches have placed the nodes; an odometry edge they pull far from
     its own measurement means that the matches or the odometry are wrong there: a corridor's
-    matches slid along it, or a wheel that slipped.
+    matches slid along it, or a wheel that slipped. ``norms``: the edges' ``residual_norms``
+    at ``poses`` if already computed.
     """
-    norms = residual_norms(poses, edges)
+    if norms is None:
+        norms = residual_norms(poses, edges)
     out = []
     for c, r in zip(edges, norms, strict=True):
         if r > sigmas:

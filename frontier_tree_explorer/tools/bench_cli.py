@@ -15,7 +15,8 @@ fitted coverage (``coverage_fitted``) scores the final map placed by the best ri
 nodes onto their true positions (``RunResult.fitted_coverage``): its shape, apart from a small
 turn or shift of the whole map about the start; ``edge_residual_max_sigmas`` is the largest
 whitened residual of an odometry edge in the refined map (``Explorer.largest_edge_residual``),
-large where the map and the odometry disagree. Writes
+large where the map and the odometry disagree (a diagnostic: it does not tell a wrong map,
+docs/RESULTS.md, fifteenth session). Writes
 ``OUT/table.md``, ``OUT/results.json`` (every summary, its coverage curve, or its error) and
 ``OUT/coverage_vs_distance.png`` (coverage against distance travelled: the mean over the starts
 of each strategy, each run's curve held at its last value once it has stopped). Exit code 0;
