@@ -188,9 +188,8 @@ class Explorer:
         self.induced_failures = 0
         self.unreachable_targets = 0
         # after the final refinement: the largest whitened residual of an actual edge or
-        # odometry link [standard deviations], and the ones past ``DISAGREEMENT_SIGMAS``
+        # odometry link [standard deviations]
         self.largest_edge_residual = 0.0
-        self.disagreements: list[pose_graph.Disagreement] = []
         self.local_maps_per_step: list[int] = []
         self.steps = 0
         self.complete = False
@@ -530,14 +529,14 @@ class Explorer:
         """
         norms = pose_graph.residual_norms(refined, edges)
         self.largest_edge_residual = float(norms.max()) if len(norms) else 0.0
-        self.disagreements = pose_graph.disagreements(refined, edges, norms=norms)
-        if not self.disagreements:
+        disagreeing = pose_graph.disagreements(refined, edges, norms=norms)
+        if not disagreeing:
             return
-        worst = self.disagreements[0]
+        worst = disagreeing[0]
         LOG.info(
             'the final map and odometry disagree on %d edges, the most on %d -> %d: %.0f '
-            'standard deviations (%.2f m, %.1f degrees)', len(self.disagreements), worst.i,
-            worst.j, worst.sigmas, worst.offset_m, math.degrees(worst.offset_rad),
+            'standard deviations (%.2f m, %.1f degrees)', len(disagreeing), worst.i, worst.j,
+            worst.sigmas, worst.offset_m, math.degrees(worst.offset_rad),
         )
 
     def _refinement_graph(self) -> _RefinementGraph:
