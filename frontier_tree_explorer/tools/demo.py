@@ -81,6 +81,25 @@ def saved_map_grid(yaml_path: Path):
     return LocalGrid(log_odds, saved.resolution, np.asarray(saved.origin[:2], dtype=float))
 
 
+def on_lattice(gt, pose) -> np.ndarray:
+    """Return ``pose`` (3,) [m, m, rad] moved to the lower-left corner of its ground-truth cell.
+
+    The explorer saves its map on a lattice of its start frame (cells at whole multiples of the
+    resolution from the start), and the score reads it at the ground truth's cell centres. From
+    a cell centre (where ``start_poses`` puts the robot) those centres fall on the saved map's
+    cell boundaries, and the walls, drawn half a cell off the truth's, lose their wall-side
+    rows: small_room start 0, the same scans, 0.999 on the truth's lattice and 0.969 on the
+    start's (docs/RESULTS.md, sixteenth session). From the corner the two lattices are one, as
+    they are for the headless simulator's score, which draws the map on the truth's lattice.
+    The corner is half a cell's diagonal from the centre, well inside the start's clearance
+    margin; ``pose`` with a heading other than 0 turns the lattice anyway and is only moved.
+    """
+    pose = np.asarray(pose, dtype=float).reshape(3).copy()
+    cell = np.floor((pose[:2] - gt.origin[:2]) / gt.resolution)
+    pose[:2] = gt.origin[:2] + cell * gt.resolution
+    return pose
+
+
 def score(out: Path, map_name: str, start_pose: np.ndarray, radius: float) -> dict[str, float]:
     """Return the coverage of the saved map against the ground truth (and its IoU)."""
     from frontier_tree_explorer.core.config import ExplorerConfig
@@ -167,7 +186,7 @@ def run_demo(args: argparse.Namespace) -> int:
     config = ExplorerConfig.from_yaml(args.params, 'explorer') if args.params else ExplorerConfig()
     gt = load_map(args.map)
     start = start_poses(gt, k=args.start_index + 1, robot_radius=config.robot.radius)
-    start_pose = np.asarray(start[args.start_index], dtype=float)
+    start_pose = on_lattice(gt, start[args.start_index])
     domain = args.domain_id if args.domain_id is not None else _private_domain()
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain)

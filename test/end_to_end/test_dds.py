@@ -17,7 +17,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO_TIMEOUT_S = 280  # the demo gives up (exit 1) after this much wall time
-MIN_COVERAGE = 0.95
+MIN_COVERAGE = 0.99  # the headless simulator gives 0.999 here (tools.demo.on_lattice)
 
 pytest.importorskip('rclpy')
 
