@@ -464,7 +464,7 @@ class Explorer:
         cfg = self.config
         if not cfg.refine.enabled or self.tree.root is None:
             return
-        graph = self._refinement_graph()
+        graph = self._refinement_graph(loops=True)
         nodes, keyframes = graph.nodes, graph.keyframes
         everything = nodes | keyframes
         edges = {
@@ -539,8 +539,18 @@ class Explorer:
             worst.sigmas, worst.offset_m, math.degrees(worst.offset_rad),
         )
 
-    def _refinement_graph(self) -> _RefinementGraph:
-        """The refinement's scans, poses and pairs as the nodes and keyframes stand now."""
+    def _refinement_graph(self, *, loops: bool = False) -> _RefinementGraph:
+        """The refinement's scans, poses and pairs as the nodes and keyframes stand now.
+
+        With ``loops`` the pairs include ``pose_graph.loop_pairs``: scans within the scanners'
+        range that the other pairs and the odometry join only the long way round. On
+        explore_bench/loop BFS start 9 the robot reached the last node of the west corridor
+        from the south, 6.1 m from the node that saw it first: no pair joined them, the loop
+        stayed open in the refinement and the corridor's two halves 6 cm apart across it
+        (coverage 0.981; with the pair 0.993). Only for the final refinement: on the hall's 333
+        scans finding them takes 20-40 ms, too much for every step's pairs matched ahead, and
+        it found one pair there.
+        """
         poses = self._poses()
         clouds: dict[int, NDArray[np.float64]] = {
             n: node.cloud for n, node in self.tree.nodes.items()
@@ -557,6 +567,9 @@ class Explorer:
         linked = {(min(a, b), max(a, b)) for a, b, _ in links}
         pairs = pose_graph.close_pairs(nodes, self.config.refine.max_pair_distance)
         pairs += pose_graph.keyframe_pairs(nodes, keyframes, linked, self.config.refine)
+        if loops:
+            joined = pairs + list(linked) + list(self._arrival_edges)
+            pairs += pose_graph.loop_pairs(nodes | keyframes, joined, self.config.scan.max_range)
         return _RefinementGraph(nodes, keyframes, clouds, free_ends, links, pairs)
 
     def _match_ahead(self) -> None:

@@ -32,13 +32,14 @@ import dataclasses
 import logging
 import pickle
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from frontier_tree_explorer.core import processes
@@ -79,6 +80,10 @@ SHARE_QUEUED = 2
 # ``disagreements``: an edge whose whitened residual in the refined graph exceeds this many
 # standard deviations is logged (the map and the odometry there do not agree)
 DISAGREEMENT_SIGMAS = 10.0
+# ``loop_pairs``: a pair closer than the scanners' range whose shortest way over the matched and
+# linked pairs is longer than this many times their distance closes a loop
+LOOP_DETOUR = 3.0
+LOOP_PAIRS_PER_SCAN = 2
 
 LOG = logging.getLogger(__name__)
 
@@ -671,6 +676,52 @@ def close_pairs(
     xy = np.array([poses[n][:2] for n in ids])
     close = cKDTree(xy).query_pairs(distance, output_type='ndarray')
     return [(ids[a], ids[b]) for a, b in close]
+
+
+def loop_pairs(
+    poses: Mapping[int, NDArray[np.float64]],
+    joined: Iterable[tuple[int, int]],
+    distance: float,
+    *,
+    detour: float = LOOP_DETOUR,
+    per_scan: int = LOOP_PAIRS_PER_SCAN,
+) -> list[tuple[int, int]]:
+    """The pairs closer than ``distance`` [m] that the ``joined`` pairs link only the long way.
+
+    ``poses`` (3,) of every node and keyframe; ``joined``: the pairs already matched or linked
+    by odometry. A pair is chosen when the shortest way between its two over ``joined`` (each
+    pair as long as its two poses lie apart) is more than ``detour`` times their distance, or
+    there is none: two scans a loop apart that see the same walls. Each scan gets at most
+    ``per_scan`` of them, the nearest first. ``(lower, higher)`` ids.
+    """
+    ids = sorted(poses)
+    n = len(ids)
+    if n < 2:
+        return []
+    index = {v: i for i, v in enumerate(ids)}
+    xy = np.array([poses[v][:2] for v in ids])
+    edges = np.array([(index[a], index[b]) for a, b in joined if a in index and b in index],
+                     dtype=np.int64).reshape(-1, 2)
+    near = cKDTree(xy).query_pairs(distance, output_type='ndarray').reshape(-1, 2)
+    near = near[~np.isin(near.min(axis=1) * n + near.max(axis=1),
+                         edges.min(axis=1, initial=n) * n + edges.max(axis=1, initial=0))]
+    if len(near) == 0:
+        return []
+    length = np.hypot(*(xy[edges[:, 0]] - xy[edges[:, 1]]).T)
+    graph = csr_matrix((np.maximum(length, 1e-6), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    gap = np.hypot(*(xy[near[:, 0]] - xy[near[:, 1]]).T)
+    sources, row = np.unique(near[:, 0], return_inverse=True)
+    way = dijkstra(graph, directed=False, indices=sources, limit=detour * distance)
+    far = way[row, near[:, 1]] > detour * gap
+    chosen: list[tuple[int, int]] = []
+    taken = np.zeros(n, dtype=np.int64)
+    for k in np.flatnonzero(far)[np.argsort(gap[far], kind='stable')]:
+        a, b = near[k]
+        if taken[a] < per_scan and taken[b] < per_scan:
+            taken[a] += 1
+            taken[b] += 1
+            chosen.append((min(ids[a], ids[b]), max(ids[a], ids[b])))
+    return chosen
 
 
 def keyframe_pairs(

@@ -441,6 +441,27 @@ def _hall_with_pillars():
 ODOMETRY_COVARIANCE = np.diag([0.04**2, 0.04**2, 0.01**2])  # a 2 m hop of 2 % odometry
 
 
+def test_loop_pairs_join_the_two_ends_of_a_loop_and_not_scans_already_near_in_the_graph():
+    # a square loop walked from (0, 0) round to (0, 2), a scan every 2 m, each linked to the
+    # next: the first and the last are 2 m apart and 30 m apart over the links
+    corners = np.array([[0, 0], [8, 0], [8, 8], [0, 8], [0, 2]], dtype=float)
+    legs = zip(corners[:-1], corners[1:], strict=True)
+    walk = np.vstack([np.linspace(a, b, 5)[:-1] for a, b in legs] + [corners[-1:]])
+    poses = {k: np.array([x, y, 0.0]) for k, (x, y) in enumerate(walk)}
+    last = len(walk) - 1
+    linked = [(k, k + 1) for k in range(last)]
+    pairs = pose_graph.loop_pairs(poses, linked, 3.0)
+    assert (0, last) in pairs
+    assert (0, last - 1) not in pairs  # 4 m apart: beyond the distance asked for
+    # every chosen pair is a loop apart: no two scans within a few links of each other
+    assert all(b - a > 4 for a, b in pairs)
+    # once matched, the ends are near over the pairs, and nothing more is chosen there
+    assert (0, last) not in pose_graph.loop_pairs(poses, linked + [(0, last)], 3.0)
+    # each scan takes at most its share, the nearest first
+    assert max(sum(k in p for p in pose_graph.loop_pairs(poses, linked, 9.0, per_scan=1))
+               for k in poses) == 1
+
+
 def test_keyframes_between_far_nodes_correct_what_the_nodes_alone_cannot():
     segs = _hall_with_pillars()
     xs = [1.0, 3.0, 5.0, 7.0, 9.0, 11.0, 13.0]  # node 0, five keyframes, node 1

@@ -87,13 +87,13 @@ def test_bfs_closes_the_parents_loop_from_the_last_sibling(from_last_sibling: bo
 SHARED_MAPS = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'maps'
 
 
-def _dfs_summary_on_shared_map(rel: str, start_index: int) -> dict:
-    """The summary of DFS from start ``start_index`` on a shared map (skip when absent)."""
+def _summary_on_shared_map(rel: str, start_index: int, strategy: str = 'dfs') -> dict:
+    """The summary of a run from start ``start_index`` on a shared map (skip when absent)."""
     path = SHARED_MAPS / rel
     if not path.exists():
         pytest.skip(f'shared map {rel} not available')
     gt = load_map(path)
-    config = ExplorerConfig().replace(explore__strategy='dfs')
+    config = ExplorerConfig().replace(explore__strategy=strategy)
     start = start_poses(gt, 10, config.robot.radius)[start_index]
     return run_exploration(gt, config, start, coverage_every=0).summary
 
@@ -101,7 +101,7 @@ def _dfs_summary_on_shared_map(rel: str, start_index: int) -> dict:
 def test_a_bump_that_hems_in_the_way_out_does_not_end_the_exploration() -> None:
     """explore_bench/room start 9, DFS: after the second bump the backing-out point lay among
     the bumped points, and every target in turn was marked unreachable (coverage 0.26)."""
-    summary = _dfs_summary_on_shared_map('explore_bench/room.yaml', 9)
+    summary = _summary_on_shared_map('explore_bench/room.yaml', 9)
     assert summary['completed']
     assert summary['coverage'] > 0.9
     assert summary['unreachable_targets'] <= 3
@@ -110,17 +110,27 @@ def test_a_bump_that_hems_in_the_way_out_does_not_end_the_exploration() -> None:
 def test_targets_without_a_path_one_after_another_make_the_robot_forget_its_bumps() -> None:
     """lab_a start 6, DFS: a robot hemmed in by the points it bumped into marked 68 targets
     unreachable one after another and stopped at coverage 0.72."""
-    summary = _dfs_summary_on_shared_map('ipa_room_segmentation/lab_a_scan.yaml', 6)
+    summary = _summary_on_shared_map('ipa_room_segmentation/lab_a_scan.yaml', 6)
     assert summary['completed']
     assert summary['coverage'] > 0.9
     assert summary['unreachable_targets'] <= 10
+
+
+def test_the_refinement_closes_a_loop_whose_two_ends_no_pair_joined() -> None:
+    """explore_bench/loop start 9, BFS: the robot reached the west corridor's last node from
+    the south, 6.1 m from the node that saw it first, farther than the node pairs reach; the
+    loop stayed open in the refinement and the corridor's halves were drawn 6 cm apart across
+    it (coverage 0.981). ``pose_graph.loop_pairs`` matches them."""
+    summary = _summary_on_shared_map('explore_bench/loop.yaml', 9, 'bfs')
+    assert summary['completed']
+    assert summary['coverage'] > 0.99
 
 
 def test_a_robot_pressed_against_a_wall_plans_its_way_off_it() -> None:
     """explore_bench/corner start 2, DFS: blocked against a wall that a pose error drew a few
     centimetres into the robot, it stood on a free cell cut off from every traversable one,
     and 25 targets in turn were marked unreachable (coverage 0.977)."""
-    summary = _dfs_summary_on_shared_map('explore_bench/corner.yaml', 2)
+    summary = _summary_on_shared_map('explore_bench/corner.yaml', 2)
     assert summary['completed']
     assert summary['coverage'] > 0.99
     assert summary['unreachable_targets'] <= 3
