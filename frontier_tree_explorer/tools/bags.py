@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import math
 import struct
+import tempfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -75,8 +76,9 @@ def noetic_typestore() -> Any:
 
 
 def is_ros1_bag(path: str | Path) -> bool:
-    """True for a ROS 1 bag (a file named ``*.bag``), False for a rosbag2 recording."""
-    return Path(path).suffix == '.bag'
+    """True for a ROS 1 bag (a file named ``*.bag``), False for a rosbag2 recording (a
+    directory, whatever its name, or a ``.mcap`` / ``.db3`` file)."""
+    return Path(path).suffix == '.bag' and not Path(path).is_dir()
 
 
 class BagMessage(NamedTuple):
@@ -127,6 +129,7 @@ class BagReader:
         """Prepare to read the bag at ``path`` (nothing is opened until ``open`` / ``with``)."""
         self.path = Path(path)
         self._reader: AnyReader | None = None
+        self._alias: tempfile.TemporaryDirectory | None = None
 
     def open(self) -> BagReader:
         """Open the bag; raises ``BagError`` if it is missing, unreadable or corrupt."""
@@ -135,13 +138,33 @@ class BagReader:
             raise BagError(msg)
         store = noetic_typestore() if is_ros1_bag(self.path) else jazzy_typestore()
         try:
-            reader = AnyReader([self.path], default_typestore=store)
+            reader = AnyReader([self._readable_path()], default_typestore=store)
             reader.open()
         except _READ_ERRORS as exc:
+            self._drop_alias()
             msg = f'cannot open bag {self.path}: {type(exc).__name__}: {exc}'
             raise BagError(msg) from exc
         self._reader = reader
         return self
+
+    def _readable_path(self) -> Path:
+        """``path``, or for a rosbag2 directory named ``*.bag`` a link to it without the suffix.
+
+        ``AnyReader`` reads every path named ``*.bag`` as a ROS 1 bag file, and a rosbag2
+        directory named so (``frontier-tree-carmen2bag LOG out.bag``) failed with "Is a
+        directory".
+        """
+        if is_ros1_bag(self.path) or self.path.suffix != '.bag':
+            return self.path
+        self._alias = tempfile.TemporaryDirectory(prefix='frontier-tree-bag-')
+        link = Path(self._alias.name) / self.path.stem
+        link.symlink_to(self.path.resolve(), target_is_directory=True)
+        return link
+
+    def _drop_alias(self) -> None:
+        alias, self._alias = self._alias, None
+        if alias is not None:
+            alias.cleanup()
 
     def close(self) -> None:
         """Close the bag (a no-op when it is not open)."""
@@ -151,6 +174,7 @@ class BagReader:
                 reader.close()
             except _READ_ERRORS:  # closing a damaged file: nothing more to report
                 pass
+        self._drop_alias()
 
     def __enter__(self) -> BagReader:
         return self.open()

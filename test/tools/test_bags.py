@@ -82,6 +82,15 @@ def test_bare_mcap_file_reads(mcap_bag: Path) -> None:
     assert len(list(bags.read_messages(mcap_file, ['/scan']))) == N
 
 
+def test_a_rosbag2_directory_named_like_a_ros1_bag_reads(tmp_path: Path) -> None:
+    bag = _write_mcap(tmp_path / 'recording.bag')
+    assert not bags.is_ros1_bag(bag)
+    reader = bags.BagReader(bag)
+    with reader:
+        assert len(list(reader.messages(['/scan']))) == N
+    assert reader._alias is None  # the link it was read through is gone
+
+
 def test_sqlite3_bag_reads(tmp_path: Path) -> None:
     store = bags.jazzy_typestore()
     path = tmp_path / 'sq'
