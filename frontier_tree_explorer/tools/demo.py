@@ -2,7 +2,8 @@
 
 Starts ``fake_robot`` and ``explorer`` as separate processes (``python -m`` of their modules)
 on a private ``ROS_DOMAIN_ID`` with discovery limited to this machine, both on the fake robot's
-``/clock`` (``use_sim_time``) at a real-time factor; waits until ``exploration_status`` says
+``/clock`` (``use_sim_time``) at a real-time factor, the robot at the corner of the start
+pose's ground-truth cell (``on_lattice``); waits until ``exploration_status`` says
 complete; calls ``save_map``; scores the saved map against the ground truth (coverage of the
 mappable free space, ``sim.metrics.coverage``, read at the ground truth's cell centres);
 writes ``OUT/summary.json`` next to the map
