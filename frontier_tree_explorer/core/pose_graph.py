@@ -704,7 +704,7 @@ def loop_pairs(
                      dtype=np.int64).reshape(-1, 2)
     near = cKDTree(xy).query_pairs(distance, output_type='ndarray').reshape(-1, 2)
     near = near[~np.isin(near.min(axis=1) * n + near.max(axis=1),
-                         edges.min(axis=1, initial=n) * n + edges.max(axis=1, initial=0))]
+                         edges.min(axis=1) * n + edges.max(axis=1))]
     if len(near) == 0:
         return []
     length = np.hypot(*(xy[edges[:, 0]] - xy[edges[:, 1]]).T)

@@ -154,7 +154,7 @@ class BagReader:
         directory named so (``frontier-tree-carmen2bag LOG out.bag``) failed with "Is a
         directory".
         """
-        if is_ros1_bag(self.path) or self.path.suffix != '.bag':
+        if self.path.suffix != '.bag' or not self.path.is_dir():
             return self.path
         self._alias = tempfile.TemporaryDirectory(prefix='frontier-tree-bag-')
         link = Path(self._alias.name) / self.path.stem

@@ -96,8 +96,7 @@ def on_lattice(gt, pose) -> np.ndarray:
     margin; ``pose`` with a heading other than 0 turns the lattice anyway and is only moved.
     """
     pose = np.asarray(pose, dtype=float).reshape(3).copy()
-    cell = np.floor((pose[:2] - gt.origin[:2]) / gt.resolution)
-    pose[:2] = gt.origin[:2] + cell * gt.resolution
+    pose[:2] = gt.cell_to_world(gt.world_to_cell(pose[:2]))[0] - 0.5 * gt.resolution
     return pose
 
 

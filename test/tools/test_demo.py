@@ -24,7 +24,6 @@ def _saved_and_headless(gt, start, config, out):
     simulator scores it (drawn on the truth's lattice)."""
     run = run_exploration(gt, config, start)
     out.mkdir()
-    config = ExplorerConfig()
     run.explorer.global_map().save_map_server(
         out / 'map', free_thresh=config.grid.free_probability,
         occupied_thresh=config.grid.occupied_probability,
