@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from frontier_tree_explorer.core import processes
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import Decision, Explorer, Observation
-from frontier_tree_explorer.core.geometry import as_pose, compose, relative, wrap_angle
+from frontier_tree_explorer.core.geometry import as_pose, compose, inverse, relative, wrap_angle
 from frontier_tree_explorer.core.grid import LocalGrid
 from frontier_tree_explorer.core.scan import PoseInterpolator, merge_scans
 from frontier_tree_explorer.sim import metrics
@@ -72,6 +72,8 @@ class RunResult:
     config: ExplorerConfig | None = None
     mappable: NDArray[np.bool_] | None = None
     scan_truth: dict[int, NDArray[np.float64]] = dataclasses.field(default_factory=dict)
+    # the robot's position as the explorer estimated it after each step, against the truth [m]
+    online_pose_errors: list[float] = dataclasses.field(default_factory=list)
 
     @functools.cached_property
     def true_pose_coverage(self) -> float:
@@ -168,6 +170,7 @@ def _explore(
     node_truth: dict[int, NDArray[np.float64]] = {}
     keyframe_truth: dict[int, NDArray[np.float64]] = {}  # keyframe id -> its true pose (3,)
     decision_ms: list[float] = []
+    online_errors: list[float] = []
     curve: list[tuple[float, float]] = []
     travel_m = 0.0
     movements = 0
@@ -176,6 +179,7 @@ def _explore(
         obs = observe(sim, config)
         decision = explorer.step(obs)
         true_at_step[explorer.steps] = sim.true_pose.copy()
+        online_errors.append(_online_pose_error(explorer, obs, start, sim.true_pose))
         current = explorer.current_node
         if current is not None and current not in node_truth:
             node_truth[current] = sim.true_pose.copy()
@@ -230,7 +234,7 @@ def _explore(
     return RunResult(
         summary, explorer, np.array(true_path), curve, start, node_truth, scoring,
         ground_truth=gt, config=config, mappable=reachable,
-        scan_truth=node_truth | keyframe_truth,
+        scan_truth=node_truth | keyframe_truth, online_pose_errors=online_errors,
     )
 
 
@@ -349,6 +353,19 @@ def _true_pose_coverage(explorer, config, gt, start, reachable, node_truth) -> f
         return float('nan')
     truth = {n: relative(start, pose) for n, pose in node_truth.items()}
     return _coverage(explorer, config, gt, start, reachable, poses=truth)
+
+
+def _online_pose_error(
+    explorer: Explorer, obs: Observation, start: NDArray[np.float64], truth: NDArray[np.float64]
+) -> float:
+    """How far [m] the robot's position as the explorer estimates it after a step (its map
+    frame placed at ``start``) lies from ``truth``, the robot's true pose (3,).
+
+    This is the estimate the explorer plans and localizes with while exploring, before the
+    final refinement; ``node_pose_error_m_median`` scores the nodes after it.
+    """
+    in_map = compose(inverse(explorer.map_to_odom()), obs.odom_pose)
+    return float(np.hypot(*(compose(start, in_map)[:2] - truth[:2])))
 
 
 def _node_pose_error(explorer: Explorer, node_truth, start) -> float:

@@ -16,7 +16,9 @@ nodes onto their true positions (``RunResult.fitted_coverage``): its shape, apar
 turn or shift of the whole map about the start; ``edge_residual_max_sigmas`` is the largest
 whitened residual of an odometry edge in the refined map (``Explorer.largest_edge_residual``),
 large where the map and the odometry disagree (a diagnostic: it does not tell a wrong map,
-docs/RESULTS.md, fifteenth session). Writes
+docs/RESULTS.md, fifteenth session); ``online_pose_error_m_median`` and ``_max`` are how far the
+robot's position as the explorer estimated it after each step (what it plans and localizes
+with, before the final refinement) lay from the truth (``RunResult.online_pose_errors``). Writes
 ``OUT/table.md``, ``OUT/results.json`` (every summary, its coverage curve, or its error) and
 ``OUT/coverage_vs_distance.png`` (coverage against distance travelled: the mean over the starts
 of each strategy, each run's curve held at its last value once it has stopped). Exit code 0;
@@ -75,6 +77,8 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ('coverage_true_poses', 'coverage at true poses', '{:.3f}'),
     ('coverage_fitted', 'coverage, map fitted', '{:.3f}'),
     ('edge_residual_max_sigmas', 'largest edge residual [sigma]', '{:.1f}'),
+    ('online_pose_error_m_median', 'robot error online, median [m]', '{:.2f}'),
+    ('online_pose_error_m_max', 'robot error online, largest [m]', '{:.2f}'),
     ('local_maps_final', 'local maps', '{:.1f}'),
     ('completed', 'completed', '{}'),
     ('wall_time_s', 'wall [s]', '{:.1f}'),
@@ -127,6 +131,8 @@ def run_job(gt: Any, job: Job) -> Outcome:
             'coverage_true_poses': float(result.true_pose_coverage),
             'coverage_fitted': float(result.fitted_coverage),
             'edge_residual_max_sigmas': float(result.explorer.largest_edge_residual),
+            'online_pose_error_m_median': float(np.median(result.online_pose_errors)),
+            'online_pose_error_m_max': float(np.max(result.online_pose_errors)),
         }
         curve = [[float(d), float(c)] for d, c in result.coverage_curve]
     except Exception as exc:  # recorded as a failed run; the bench goes on

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from frontier_tree_explorer.core.config import ExplorerConfig
+from frontier_tree_explorer.core.explorer import Observation
 from frontier_tree_explorer.core.geometry import compose, relative
 from frontier_tree_explorer.sim import runner
 from frontier_tree_explorer.sim.maps import load_map, start_poses
@@ -53,6 +54,25 @@ def test_small_room_is_explored_with_noise(strategy: str) -> None:
         assert result.fitted_coverage >= 0.99
     assert s['travel_distance_cells'] == pytest.approx(s['travel_distance_m'] / 0.05)
     assert len(s['local_maps_per_step']) == s['decisions']
+    # the robot's estimate while exploring: at the start exact, then within a few centimetres
+    # (the nearest-frontier baseline keeps odometry's estimate, and its drift)
+    assert len(result.online_pose_errors) == s['decisions']
+    assert result.online_pose_errors[0] == pytest.approx(0.0, abs=1e-9)
+    assert max(result.online_pose_errors) < (0.5 if strategy == 'nearest' else 0.15)
+
+
+def test_the_online_pose_error_places_the_estimate_by_the_start_pose() -> None:
+    """The map frame lies in the odometry frame at (1, 0, 90 deg), so odometry (1, 2, 90 deg)
+    is (2, 0, 0) on the map; the map frame is the true start (10, 5, 0): (12, 5) in the world."""
+
+    class Estimate:
+        def map_to_odom(self) -> np.ndarray:
+            return np.array([1.0, 0.0, np.pi / 2])
+
+    obs = Observation(np.zeros((0, 2)), np.zeros((0, 2)), np.array([1.0, 2.0, np.pi / 2]))
+    start = np.array([10.0, 5.0, 0.0])
+    error = runner._online_pose_error(Estimate(), obs, start, np.array([12.0, 5.3, 0.0]))
+    assert error == pytest.approx(0.3)
 
 
 @pytest.mark.parametrize('from_last_sibling', [True, False])

@@ -117,10 +117,12 @@ def test_small_bench_writes_table_results_and_curves(tmp_path: Path, capsys) -> 
     for run in runs:
         assert run['ok'], run['error']
         # summary.json's keys, the coverage of the scans at the true node poses and fitted,
-        # and the refined map's largest edge residual
+        # the refined map's largest edge residual, and the robot's error while exploring
         assert list(run['summary']) == [
             *runner.SUMMARY_KEYS, 'coverage_true_poses', 'coverage_fitted',
-            'edge_residual_max_sigmas']
+            'edge_residual_max_sigmas', 'online_pose_error_m_median', 'online_pose_error_m_max']
+        median, largest = (run['summary'][f'online_pose_error_m_{k}'] for k in ('median', 'max'))
+        assert 0.0 < median <= largest < 0.3  # a small room: a few centimetres
         assert run['summary']['coverage_true_poses'] >= 0.99
         assert run['summary']['coverage_fitted'] >= 0.99
         # a good map of a small room: the refinement keeps every edge (DISAGREEMENT_SIGMAS)
@@ -133,6 +135,7 @@ def test_small_bench_writes_table_results_and_curves(tmp_path: Path, capsys) -> 
     assert '| coverage at true poses |' in table
     assert '| coverage, map fitted |' in table
     assert '| largest edge residual [sigma] |' in table
+    assert '| robot error online, median [m] |' in table
     assert 'BFS vs DFS' in table and 'BFS vs DFS' in out
     assert (tmp_path / 'coverage_vs_distance.png').read_bytes()[:8] == PNG_MAGIC
 
