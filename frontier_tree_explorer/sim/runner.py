@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from frontier_tree_explorer.core import processes
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import Decision, Explorer, Observation
-from frontier_tree_explorer.core.geometry import as_pose, compose, inverse, relative, wrap_angle
+from frontier_tree_explorer.core.geometry import as_pose, compose, relative, wrap_angle
 from frontier_tree_explorer.core.grid import LocalGrid
 from frontier_tree_explorer.core.scan import PoseInterpolator, merge_scans
 from frontier_tree_explorer.sim import metrics
@@ -364,7 +364,7 @@ def _online_pose_error(
     This is the estimate the explorer plans and localizes with while exploring, before the
     final refinement; ``node_pose_error_m_median`` scores the nodes after it.
     """
-    in_map = compose(inverse(explorer.map_to_odom()), obs.odom_pose)
+    in_map = relative(explorer.map_to_odom(), obs.odom_pose)
     return float(np.hypot(*(compose(start, in_map)[:2] - truth[:2])))
 
 
