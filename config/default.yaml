@@ -71,6 +71,7 @@ explorer:
     explore.strategy: bfs             # bfs | dfs | nearest
     explore.bfs_fallback: nearest     # BFS after siblings and the parent: nearest | depth node
     explore.induce_from_last_sibling: true  # BFS: close the parent's loop from its last child when it can
+    explore.merge_only_child: true    # BFS: an only child's map joins its parent's without the return
     explore.max_steps: 400
     explore.potential_scale: 3.0
     explore.gain_scale: 1.0

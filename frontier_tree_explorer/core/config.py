@@ -144,6 +144,9 @@ class ExploreConfig:
     strategy: str = 'bfs'  # bfs | dfs | nearest
     bfs_fallback: str = 'nearest'  # BFS rule 3: nearest node | depth (shallowest, DESIGN §2.9)
     induce_from_last_sibling: bool = True  # BFS: match the parent's map from its last child first
+    # BFS: a parent with one visited child takes the child's map without the return: one edge
+    # out is no loop (README, Configuration); off: the robot drives back as the paper does
+    merge_only_child: bool = True
     max_steps: int = 400  # decision steps before giving up
     potential_scale: float = 3.0  # nearest-frontier cost weight on distance (explore_lite)
     gain_scale: float = 1.0  # nearest-frontier cost weight on frontier size (explore_lite)

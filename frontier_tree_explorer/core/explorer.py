@@ -1415,6 +1415,9 @@ class Explorer:
         while True:
             distances = self.tree.travel_distances(self._current)
             choice = self._strategy(self.tree, self._current, distances)
+            if choice is not None and choice.revisit and self._only_child_returns(choice.node):
+                self._merge_only_child(choice.node)
+                continue
             if choice is not None and not choice.revisit and self._known_on_any_map(choice.node):
                 self.tree.mark_explored(choice.node, 'known')
                 continue
@@ -1483,6 +1486,32 @@ class Explorer:
             loop_closure=closure,
             decision_time_ms=1e3 * (time.perf_counter() - t0),
         )
+
+    def _only_child_returns(self, parent: int) -> bool:
+        """Whether BFS's return to ``parent`` would close no loop: the robot is at its only visited
+        child (``explore.merge_only_child``).
+
+        The paper's return closes "the loop consisting of the current node, sibling nodes, and
+        parent node"; with one child there are no siblings, only the edge out and the same edge
+        back, and the arrival at the child was already localized on the parent's map
+        (``_localize``). On the hall (10 starts) these returns were 1-4 a run, 8-26 m, and added
+        nothing to the map (docs/RESULTS.md, eighteenth session).
+        """
+        if not self.config.explore.merge_only_child or parent == self._current:
+            return False
+        visited = [c for c in self.tree.children(parent) if self.tree.nodes[c].visited]
+        return visited == [self._current]
+
+    def _merge_only_child(self, parent: int) -> None:
+        """Put the current node's map onto its parent's without the return (``_only_child_returns``).
+
+        As after an induced loop closing that ICP did not confirm (``_arrive_revisit``): the
+        maps merged on the current poses, the attempt counted, no loop closing recorded.
+        """
+        self.tree.mark_induced_attempt(parent)
+        self._merge_nodes(self._loop_nodes(parent, self._current))
+        LOG.info('node %d is the only visited child of %d: maps merged without the return',
+                 self._current, parent)
 
     def _finish(
         self, reason: str, t0: float, *, complete: bool, obs: Observation,

@@ -180,8 +180,11 @@ def test_after_a_bump_the_next_path_keeps_off_what_the_robot_hit() -> None:
 
 def test_join_maps_leaves_one_map_and_records_the_match() -> None:
     """Two visited nodes on their own maps are joined on completion, matched by their clouds."""
-    # (without the closing from the last sibling, which would join them on arrival)
-    explorer = Explorer(ExplorerConfig().replace(explore__induce_from_last_sibling=False))
+    # (without the closing from the last sibling, which would join them on arrival, nor the
+    # merge of an only child's map, which would join them at the next decision)
+    explorer = Explorer(ExplorerConfig().replace(
+        explore__induce_from_last_sibling=False, explore__merge_only_child=False
+    ))
     room, free_ends = _open_room()  # the east side open: free beams out to 8 m
     first = explorer.step(Observation(room, free_ends, np.zeros(3)))
     goal = first.goal_pose
@@ -195,6 +198,34 @@ def test_join_maps_leaves_one_map_and_records_the_match() -> None:
     assert len(explorer.tree.maps) == 1
     final = [c for c in explorer.loop_closures if c.kind == 'final']
     assert final and np.hypot(*(final[0].z[:2] - goal[:2])) < 0.05
+
+
+def _arrive_at_only_child(merge_only_child: bool) -> tuple[Explorer, object]:
+    """BFS: the root's one child visited (the same room seen from there, odometry exact)."""
+    explorer = Explorer(ExplorerConfig().replace(
+        explore__induce_from_last_sibling=False, explore__merge_only_child=merge_only_child
+    ))
+    room, free_ends = _open_room()  # the east side open: free beams out to 8 m
+    goal = explorer.step(Observation(room, free_ends, np.zeros(3))).goal_pose
+    assert explorer.tree.children(0) == [1]
+    seen = transform_points([0.0, 0.0, -goal[2]],
+                            transform_points(np.array([-goal[0], -goal[1], 0.0]), room))
+    return explorer, explorer.step(Observation(seen, free_ends, np.array(goal)))
+
+
+def test_bfs_drives_back_from_an_only_child_as_the_paper_does_when_asked() -> None:
+    explorer, decision = _arrive_at_only_child(merge_only_child=False)
+    assert decision.reason == 'induced_loop' and decision.target_node == 0
+    assert len(explorer.tree.maps) == 2
+
+
+def test_bfs_merges_an_only_childs_map_without_the_return() -> None:
+    explorer, decision = _arrive_at_only_child(merge_only_child=True)
+    assert decision.reason != 'induced_loop' and decision.target_node != 0
+    assert len(explorer.tree.maps) == 1
+    assert explorer.tree.loop_closed(0)
+    assert explorer.tree.nodes[0].induced_attempts == 1
+    assert not explorer.loop_closures  # a merge, not a loop closing
 
 
 def test_tracking_scans_are_kept_as_keyframes_linked_by_odometry() -> None:
