@@ -1503,7 +1503,7 @@ class Explorer:
         return visited == [self._current]
 
     def _merge_only_child(self, parent: int) -> None:
-        """Put the current node's map onto its parent's without the return (``_only_child_returns``).
+        """Put the current node's map onto its parent's, no return (``_only_child_returns``).
 
         As after an induced loop closing that ICP did not confirm (``_arrive_revisit``): the
         maps merged on the current poses, the attempt counted, no loop closing recorded.
