@@ -147,6 +147,11 @@ class ExploreConfig:
     # BFS: a parent with one visited child takes the child's map without the return: one edge
     # out is no loop (README, Configuration); off: the robot drives back as the paper does
     merge_only_child: bool = True
+    # "nearest" targets by the robot's distance on its current local map (the tree's edge
+    # distances, node to node, where the map does not reach) instead of along the tree's edges.
+    # Off by default: on the hall it shortened DFS by 2 %, not BFS, and made decisions slower
+    # (docs/RESULTS.md, eighteenth session)
+    map_distances: bool = False
     max_steps: int = 400  # decision steps before giving up
     potential_scale: float = 3.0  # nearest-frontier cost weight on distance (explore_lite)
     gain_scale: float = 1.0  # nearest-frontier cost weight on frontier size (explore_lite)

@@ -1412,8 +1412,11 @@ class Explorer:
         escape: NDArray[np.float64] | None = None,
     ) -> Decision:
         failures = 0  # targets without a path in this decision
+        field = None
         while True:
-            distances = self.tree.travel_distances(self._current)
+            if field is None or field[0] != self.tree.nodes[self._current].map_id:
+                field = self._distance_field(escape)  # again after a merge in this loop
+            distances = self._travel_distances(field)
             choice = self._strategy(self.tree, self._current, distances)
             if choice is not None and choice.revisit and self._only_child_returns(choice.node):
                 self._merge_only_child(choice.node)
@@ -1486,6 +1489,55 @@ class Explorer:
             loop_closure=closure,
             decision_time_ms=1e3 * (time.perf_counter() - t0),
         )
+
+    def _distance_field(
+        self, escape: NDArray[np.float64] | None
+    ) -> tuple[int, NDArray[np.float64]] | None:
+        """The robot's geodesic distances [cells] on its current node's map: ``(map id, field)``
+        (``explore.map_distances``; None when off or the robot is off the map's grid).
+
+        From where the next path starts (``escape``'s end after a bump), over the cells a path
+        may use (``_traversable_from``), so that it ranks targets as the paths will drive.
+        """
+        if not self.config.explore.map_distances:
+            return None
+        map_id = self.tree.nodes[self._current].map_id
+        if map_id is None:
+            return None
+        poses = self._poses()
+        here = compose(poses[self._current], self._robot_in_node)[:2]
+        if escape is not None:
+            here = transform_points(poses[self._current], escape)[0]
+        map_in_root = self._map_in_root(map_id)
+        cell = _cell_on(self.tree.maps[map_id].grid, map_in_root, here)
+        if cell is None:
+            return None
+        graph = planning.GridGraph(self._traversable_from(map_id, cell, map_in_root))
+        return map_id, graph.distances([cell])[0]
+
+    def _travel_distances(
+        self, field: tuple[int, NDArray[np.float64]] | None
+    ) -> dict[int, float]:
+        """Travel distance [m] from the robot to every node, for the strategies' "nearest".
+
+        The tree's (``tree.travel_distances``: along its edges from the current node), replaced
+        for the unexplored nodes the current map's distance field (``_distance_field``) reaches.
+        The edges go node to node: on hall start 8 (BFS) the target nearest along them was not
+        the nearest on the map in 20 of 33 choices, one 7.4 m away along the edges while another
+        was 1.8 m away on the map (docs/RESULTS.md, eighteenth session).
+        """
+        distances = self.tree.travel_distances(self._current)
+        if field is None:
+            return distances
+        map_id, cells = field
+        grid = self.tree.maps[map_id].grid
+        map_in_root = self._map_in_root(map_id)
+        poses = self._poses()
+        for nid in self.tree.unexplored_nodes():
+            cell = _cell_on(grid, map_in_root, poses[nid][:2]) if nid in poses else None
+            if cell is not None and np.isfinite(cells[cell[0], cell[1]]):
+                distances[nid] = float(cells[cell[0], cell[1]]) * grid.resolution
+        return distances
 
     def _only_child_returns(self, parent: int) -> bool:
         """Whether BFS's return to ``parent`` would close no loop: the robot is at its only visited
@@ -1670,12 +1722,9 @@ class Explorer:
         cells = grid.world_to_cell(local)
         if not grid.inside(cells).all():
             return None
-        traversable, body, cost = self._traversable(map_id)
+        _, _, cost = self._traversable(map_id)
         res = grid.resolution
-        traversable = planning.relax_around(traversable, body, cells[0], START_RELAX / res)
-        bumped = self._bump_cells(grid, map_in_root)
-        traversable[bumped[:, 0], bumped[:, 1]] = False
-        traversable[cells[0, 0], cells[0, 1]] = True  # the robot stands where it stands
+        traversable = self._traversable_from(map_id, cells[0], map_in_root)
         result, lo = _astar_near(traversable, cost, cells, res)
         if not result.found and planning.cut_off(traversable, cells[0], START_RELAX / res):
             # The robot can stand where the map has no room for its body: pressed against the
@@ -1693,6 +1742,19 @@ class Explorer:
             return None
         pts = grid.cell_to_world(result.cells + lo)
         return transform_points(map_in_root, pts), float(result.length_m)
+
+    def _traversable_from(
+        self, map_id: int, cell: NDArray[np.int64], map_in_root: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """Map ``map_id``'s traversable cells for a path from ``cell`` (2,): the robot's
+        surroundings opened where its body fits, the remembered bumps closed."""
+        traversable, body, _ = self._traversable(map_id)
+        grid = self.tree.maps[map_id].grid
+        traversable = planning.relax_around(traversable, body, cell, START_RELAX / grid.resolution)
+        bumped = self._bump_cells(grid, map_in_root)
+        traversable[bumped[:, 0], bumped[:, 1]] = False
+        traversable[cell[0], cell[1]] = True  # the robot stands where it stands
+        return traversable
 
     def _traversable(
         self, map_id: int

@@ -364,3 +364,21 @@ def test_a_target_with_less_to_see_than_min_view_gain_is_not_visited() -> None:
     assert reasons == {'little_to_see'}
     always = Explorer(ExplorerConfig().replace(known__min_view_gain=0.0))  # 0: every target
     assert always.step(Observation(room, free_ends, np.zeros(3))).target_node is not None
+
+
+@pytest.mark.parametrize('map_distances', [True, False])
+def test_targets_are_ranked_by_the_distance_on_the_robots_map(map_distances: bool) -> None:
+    """With ``explore.map_distances`` a node's travel distance is the robot's way on its map,
+    not the length the tree's edges give (made 100 m here)."""
+    room, free_ends = _open_room()  # the east side open: a child about 3 m east
+    explorer = Explorer(ExplorerConfig().replace(explore__map_distances=map_distances))
+    decision = explorer.step(Observation(room, free_ends, np.zeros(3)))
+    child = decision.target_node
+    assert child is not None
+    straight = float(np.hypot(*explorer.node_poses()[child][:2]))
+    explorer.tree.predicted[(0, child)].distance_m = 100.0
+    distances = explorer._travel_distances(explorer._distance_field(None))
+    if map_distances:
+        assert straight <= distances[child] < straight + 1.0
+    else:
+        assert distances[child] == pytest.approx(100.0)
