@@ -108,7 +108,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--rerun', action='store_true', help='run maps that have results too')
     parser.add_argument('--summary-only', action='store_true', help='run nothing, sum up')
     args = parser.parse_args(argv)
-    maps = args.maps.split(',') if args.maps else [*benchmark_set(), *BUNDLED]
+    if args.maps:
+        maps, scope = args.maps.split(','), 'the maps given'
+    else:
+        found = benchmark_set(MAPS_DIR)
+        scope = 'benchmark set and bundled maps' if found else 'bundled maps only'
+        if not found:  # a clone without ../shared: say so, not "met" for three maps
+            print(f'bench_set: no benchmark set at {MAPS_DIR / "BENCHMARK.md"}: running the '
+                  'bundled maps only', file=sys.stderr)
+        maps = [*found, *BUNDLED]
     labels = [_label(m) for m in maps]
     t0 = time.perf_counter()
     for map_arg, label in zip(maps, labels, strict=True):
@@ -123,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         ])
     table, ok = summarize(args.out, labels)
     print(table)
-    print(f'targets (completed, coverage >= {COVERAGE_TARGET}, BFS one map): '
+    print(f'targets on the {scope} (completed, coverage >= {COVERAGE_TARGET}, BFS one map): '
           f'{"met" if ok else "NOT met"}; {time.perf_counter() - t0:.0f} s wall')
     return 0 if ok else 1
 

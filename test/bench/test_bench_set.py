@@ -56,3 +56,18 @@ def test_summarize_checks_every_target(tmp_path: Path) -> None:
         bench_set.summarize(tmp_path, ['low'])[0])
     assert not bench_set.summarize(tmp_path, ['low'])[1]
     assert not bench_set.summarize(tmp_path, ['missing'])[1]  # a map not run is not a pass
+
+
+def test_without_the_benchmark_set_it_says_it_sums_up_the_bundled_maps_only(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
+    monkeypatch.setattr(bench_set, 'MAPS_DIR', tmp_path / 'absent')
+    for name in bench_set.BUNDLED:
+        (tmp_path / name).mkdir()
+        (tmp_path / name / 'results.json').write_text(json.dumps({
+            'strategies': ['bfs'], 'runs': [_run('bfs', 0.995)],
+        }))
+    assert bench_set.main(['--summary-only', '--out', str(tmp_path)]) == 0
+    out, err = capsys.readouterr()
+    assert 'no benchmark set' in err
+    assert 'targets on the bundled maps only' in out
