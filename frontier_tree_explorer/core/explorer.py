@@ -1546,8 +1546,8 @@ class Explorer:
         The paper's return closes "the loop consisting of the current node, sibling nodes, and
         parent node"; with one child there are no siblings, only the edge out and the same edge
         back, and the arrival at the child was already localized on the parent's map
-        (``_localize``). On the hall (10 starts) these returns were 1-4 a run, 8-26 m, and added
-        nothing to the map (docs/RESULTS.md, eighteenth session).
+        (``_localize``). On hall starts 1, 7 and 8 these returns were 1-4 a run, 8-26 m (docs/
+        RESULTS.md, eighteenth session).
         """
         if not self.config.explore.merge_only_child or parent == self._current:
             return False
