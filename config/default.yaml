@@ -72,6 +72,7 @@ explorer:
     explore.bfs_fallback: nearest     # BFS after siblings and the parent: nearest | depth node
     explore.induce_from_last_sibling: true  # BFS: close the parent's loop from its last child when it can
     explore.merge_only_child: true    # BFS: an only child's map joins its parent's without the return
+    explore.induce_from_keyframes: false  # BFS: close a parent's loop from a scan taken near it
     explore.map_distances: false      # nearest targets by distance on the robot's local map
     explore.max_steps: 400
     explore.potential_scale: 3.0

@@ -107,6 +107,10 @@ DEGENERATE_RATIO = 0.1
 # Beams of the scan whose unknown cells a target could still see (``_little_to_see``): 0.5
 # degree, 7 cm apart at 8 m
 VIEW_BEAMS = 720
+# BFS closes a parent's loop from a keyframe of its children taken this near the parent [m]
+# (``Explorer._induce_from_keyframe``), trying this many, nearest first
+INDUCE_KEYFRAME_RADIUS = 3.0
+INDUCE_KEYFRAME_TRIES = 3
 
 
 @dataclasses.dataclass
@@ -131,6 +135,8 @@ class LoopClosure:
     matching_ratio: float
     step: int
     residual_before: NDArray[np.float64]  # (3,) h(tr) of eq. 4 before the IEKF update
+    # induced from this keyframe (``_induce_from_keyframe``); ``z`` is then the keyframe's pose
+    keyframe: int | None = None
 
 
 @dataclasses.dataclass
@@ -851,7 +857,7 @@ class Explorer:
             tracking=True, known=known, faces=True,
         )
         if result is None:
-            return None
+            return self._induce_from_keyframe(parent, node, known)
         residual = self._close_loop(parent, node, result.transform, extra=None)
         closure = LoopClosure(
             'induced', parent, node, result.transform, result.matching_ratio, self.steps, residual
@@ -859,6 +865,77 @@ class Explorer:
         self.loop_closures.append(closure)
         LOG.info('induced loop closing at node %d from its child %d', parent, node)
         return closure
+
+    def _induce_from_keyframe(
+        self, parent: int, node: int,
+        known: tuple[LocalGrid, NDArray[np.bool_], NDArray[np.float64]],
+    ) -> LoopClosure | None:
+        """BFS: close the parent's loop from a scan taken near the parent between its children
+        (``explore.induce_from_keyframes``, off by default; after ``_induce_from_last_sibling``).
+
+        Between siblings the robot often passes close by the parent; a keyframe (``track``)
+        taken within ``INDUCE_KEYFRAME_RADIUS`` of it sees what the parent saw, as the return
+        would. The keyframes of the parent's visited children (not the parent's own: taken on
+        the first way out, they close no loop) are matched to the parent's cloud as the node's
+        was, nearest first. An accepted match closes the loop from the parent over the edges to
+        the keyframe's node and the tracked way on to the keyframe (eq. 4, that way's odometry
+        covariance as a return's ``extra``). The node itself then joins the parent's map only
+        once localized on it (``_join_localized``): merged on its arrival edge instead, off by
+        0.27 m where the keyframe had matched to 4 mm (office start 0), its walls narrowed a
+        door and two hall runs gave up a room (docs/RESULTS.md, eighteenth session).
+        """
+        if not self.config.explore.induce_from_keyframes:
+            return None
+        poses = self._poses()
+        children = {c for c in self.tree.children(parent) if self.tree.nodes[c].visited}
+        near = []
+        for k, kf in enumerate(self._keyframes):
+            if kf.node in children and kf.node in poses:
+                pose = compose(poses[kf.node], kf.in_node)
+                d = float(np.hypot(*(pose[:2] - poses[parent][:2])))
+                if d <= INDUCE_KEYFRAME_RADIUS:
+                    near.append((d, k, pose))
+        for _, k, pose in sorted(near, key=lambda item: item[:2])[:INDUCE_KEYFRAME_TRIES]:
+            kf = self._keyframes[k]
+            result = self._match_points(
+                self.tree.nodes[parent].cloud, kf.cloud, relative(poses[parent], pose),
+                tracking=True, known=known, faces=True,
+            )
+            if result is None:
+                continue
+            way = kf.in_node
+            cov = edge_covariance(way, float(np.hypot(way[0], way[1])), abs(float(way[2])),
+                                  self.config.odometry_noise)
+            residual = self._close_loop(parent, kf.node, result.transform, extra=(way, cov))
+            self._join_localized(parent, node)
+            closure = LoopClosure('induced', parent, node, result.transform,
+                                  result.matching_ratio, self.steps, residual, keyframe=-(k + 1))
+            self.loop_closures.append(closure)
+            LOG.info('induced loop closing at node %d from a keyframe of its child %d', parent,
+                     kf.node)
+            return closure
+        return None
+
+    def _join_localized(self, parent: int, node: int) -> None:
+        """Merge ``node``'s map onto ``parent``'s once ``node`` is localized there.
+
+        The node's cloud matched on the parent's (corrected, merged) map from the edges' pose
+        (``_match_on_map``, tracking tolerances); an accepted match replaces the node's arrival
+        edge. Else its map stays apart, the parent's loop open, and BFS drives back to close it.
+        """
+        poses = self._poses()
+        guess = relative(poses[parent], poses[node])
+        located = self._match_on_map(parent, self.tree.nodes[node].cloud, guess, tracking=True)
+        arrivals = [key for key in self.tree.actual if key[1] == node]
+        if located is None or len(arrivals) != 1:
+            LOG.info('node %d not localized on the map of %d: the return closes its loop', node,
+                     parent)
+            return
+        edge = self.tree.actual[arrivals[0]]
+        edge.transform = relative(poses[arrivals[0][0]],
+                                  compose(poses[parent], located.transform))
+        self._pose_cache = None
+        self._merge_nodes(self._loop_nodes(parent, node))
 
     def _arrive_revisit(
         self, node: int, cloud: NDArray[np.float64], est: NDArray[np.float64]

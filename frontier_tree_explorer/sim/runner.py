@@ -217,7 +217,8 @@ def _explore(
         'active_nodes': int(stats['active_nodes']),
         'accidental_loop_closings': int(stats['accidental_loop_closings']),
         'induced_loop_closings': int(stats['induced_loop_closings']),
-        'false_loop_closings': _false_loop_closings(explorer, node_truth, true_at_step),
+        'false_loop_closings': _false_loop_closings(explorer, node_truth, true_at_step,
+                                                    keyframe_truth),
         'local_maps_final': int(stats['local_maps']),
         'local_maps_per_step': list(explorer.local_maps_per_step),
         'coverage': final_coverage,
@@ -378,11 +379,15 @@ def _node_pose_error(explorer: Explorer, node_truth, start) -> float:
     return float(np.median(errors)) if errors else 0.0
 
 
-def _false_loop_closings(explorer: Explorer, node_truth, true_at_step) -> int:
+def _false_loop_closings(explorer: Explorer, node_truth, true_at_step, keyframe_truth) -> int:
     """Count loop closings whose observation disagrees with the ground truth."""
     count = 0
     for closure in explorer.loop_closures:
-        if closure.kind == 'final':  # two stored clouds: node ``current`` in node ``node``
+        if closure.keyframe is not None:  # the keyframe's pose in node ``node``
+            if closure.node not in node_truth or closure.keyframe not in keyframe_truth:
+                continue
+            truth = relative(node_truth[closure.node], keyframe_truth[closure.keyframe])
+        elif closure.kind == 'final':  # two stored clouds: node ``current`` in node ``node``
             if closure.node not in node_truth or closure.current not in node_truth:
                 continue
             truth = relative(node_truth[closure.node], node_truth[closure.current])
