@@ -148,8 +148,8 @@ class ExploreConfig:
     # out is no loop (README, Configuration); off: the robot drives back as the paper does
     merge_only_child: bool = True
     # BFS, when the last sibling's match fails: close the parent's loop from a keyframe taken
-    # near the parent (``Explorer._induce_from_keyframe``). Off until measured on the whole set:
-    # hall BFS 587.7 -> 555.9 m, shorter than DFS on 10 of 10 (docs/RESULTS.md)
+    # near the parent (``Explorer._induce_from_keyframe``). Off: hall BFS 587.7 -> 555.9 m,
+    # shorter than DFS on 10 of 10, but lab_a's final maps 6 -> 1 of 10 at 0.99 (docs/RESULTS.md)
     induce_from_keyframes: bool = False
     # "nearest" targets by the robot's distance on its current local map (the tree's edge
     # distances, node to node, where the map does not reach) instead of along the tree's edges.
