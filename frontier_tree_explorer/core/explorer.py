@@ -889,9 +889,9 @@ class Explorer:
         poses = self._poses()
         children = {c for c in self.tree.children(parent) if self.tree.nodes[c].visited}
         near = []
-        for k, kf in enumerate(self._keyframes):
-            if kf.node in children and kf.node in poses:
-                pose = compose(poses[kf.node], kf.in_node)
+        for kid, pose in self._keyframe_estimates().items():
+            k = -kid - 1
+            if self._keyframes[k].node in children:
                 d = float(np.hypot(*(pose[:2] - poses[parent][:2])))
                 if d <= INDUCE_KEYFRAME_RADIUS:
                     near.append((d, k, pose))
