@@ -54,6 +54,13 @@ from frontier_tree_explorer.core.geometry import inverse, relative, relative_man
 # were 2 cm and 0.005 rad
 MATCH_SIGMA_M = 0.01
 MATCH_SIGMA_RAD = 0.0025
+# A match whose surfaces lie nearer than this to where they turn it (``scan_matching.lever_arm``)
+# has its heading's standard deviation raised by this over the lever arm: on
+# ipa_room_segmentation/lab_a start 5 (with ``explore.induce_from_keyframes``) every one of the
+# 10 of 1922 matches more than 0.3 degree off the truth (up to 0.8) had a lever arm under 1 m
+# (76 did: median 0.07, 90th percentile 0.33 degree), none of the 1841 at 1 m or more above 0.24
+# degree; the root's match with one of them turned the whole final map by 0.38 degree [m]
+LEVER_ARM_M = 1.5
 # Added to an actual edge's odometry standard deviations (its covariance can be near 0) [m], [rad].
 EDGE_FLOOR_M = 0.02
 EDGE_FLOOR_RAD = 0.005
@@ -817,9 +824,12 @@ def _match_whitening(
 ) -> NDArray[np.float64]:
     """The (3, 3) whitening of a match: normal information across, heading by its sigma.
 
-    The normal information is that of the ``seen`` (N,) part of ``cloud`` (N, 2): the points
-    the other cloud also saw (``scan_matching.overlap``); ``normals`` are the cloud's.
+    The normal information and the lever arm (``LEVER_ARM_M``) are those of the ``seen`` (N,)
+    part of ``cloud`` (N, 2): the points the other cloud also saw (``scan_matching.overlap``);
+    ``normals`` are the cloud's.
     """
+    arm = sm.lever_arm(cloud, mask=seen, normals=normals)
+    heading_sigma = MATCH_SIGMA_RAD * max(1.0, LEVER_ARM_M / max(arm, 1e-3))
     info = sm.normal_information(cloud, mask=seen, normals=normals)
     vals, vecs = np.linalg.eigh(info)
     top = max(float(vals[-1]), 1e-12)
@@ -827,7 +837,7 @@ def _match_whitening(
     sqrt_info = (vecs * np.sqrt(scaled)) @ vecs.T / MATCH_SIGMA_M
     out = np.zeros((3, 3))
     out[:2, :2] = sqrt_info
-    out[2, 2] = 1.0 / MATCH_SIGMA_RAD
+    out[2, 2] = 1.0 / heading_sigma
     return out
 
 

@@ -667,6 +667,35 @@ def normal_information(
     return vectors.T @ vectors / len(vectors)
 
 
+def lever_arm(
+    points: ArrayLike, *, mask: NDArray[np.bool_] | None = None, normals: Normals | None = None
+) -> float:
+    """Return how far [m] the ``(N, 2)`` points' surfaces lie from where they turn a match.
+
+    Point-to-line ICP's information (per point: ``n`` across, ``n . perp(p)`` for the heading)
+    with the translation marginalized out (its Schur complement, the same about any centre)
+    over the largest translation information: a heading error of ``d`` moves the surfaces by
+    about ``lever_arm * d``. Points spread over a room give metres; a few metres of one wall
+    and a door frame seen through a door, tens of centimetres. ``mask`` and ``normals`` as in
+    ``normal_information``; 0 without points.
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    vectors, defined = _normals_of(p, normals)
+    if mask is not None:
+        defined = defined & mask
+    n, p = vectors[defined], p[defined]
+    if len(n) == 0:
+        return 0.0
+    jac = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * p[:, 0] - n[:, 0] * p[:, 1]])
+    info = jac.T @ jac / len(jac)
+    translation, coupling = info[:2, :2], info[:2, 2]
+    top = float(np.linalg.eigvalsh(translation)[-1])
+    if top <= 0.0:
+        return 0.0
+    heading = info[2, 2] - coupling @ np.linalg.pinv(translation) @ coupling
+    return math.sqrt(max(float(heading), 0.0) / top)
+
+
 def _normals_of(points: ArrayLike, normals: Normals | None) -> Normals:
     """``normals`` (checked against the points) or the ``surface_normals`` of ``points``."""
     if normals is None:

@@ -9,6 +9,7 @@ import pytest
 from test_scan_matching import raycast, room_segments
 
 from frontier_tree_explorer.core import pose_graph, processes
+from frontier_tree_explorer.core import scan_matching as sm
 from frontier_tree_explorer.core.config import RefineConfig
 from frontier_tree_explorer.core.geometry import compose, relative
 from frontier_tree_explorer.core.pose_graph import (
@@ -331,6 +332,28 @@ def test_far_pairs_and_bad_matches_give_no_constraint():
     assert {(c.i, c.j) for c in match_constraints(
         truth, shifted, RefineConfig(max_pair_distance=2.6)
     )} == {(2, 3)}
+
+
+def test_a_matchs_heading_counts_less_where_the_surfaces_it_shares_lie_near_together():
+    # two scans of the whole room: the shared walls span metres, the heading has its sigma
+    truth = _in_root(TRUE_POSES)
+    near = match_constraints(truth, _clouds(_room(), TRUE_POSES),
+                             RefineConfig(max_pair_distance=2.6))
+    assert [c.sqrt_information[2, 2] * pose_graph.MATCH_SIGMA_RAD for c in near] == [1.0, 1.0]
+    # the L-shaped room's two ends (5 m scanner) share one corner's walls: the lever arm is
+    # under LEVER_ARM_M and the heading's sigma grows by LEVER_ARM_M over it
+    ends = {0: np.array([1.5, 1.0, 0.0]), 1: np.array([1.5, 6.5, -0.4])}
+    with np.errstate(invalid='ignore'):
+        clouds = {n: raycast(room_segments(), p, max_range=5.0) for n, p in ends.items()}
+    start = _in_root(ends)
+    start[1] = compose(start[1], [0.05, -0.04, 0.01])
+    (match,) = match_constraints(start, clouds, RefineConfig())
+    features = ScanSet(clouds).features(1)
+    seen = sm.overlap(clouds[0], features.cloud, match.z, 0.1)
+    arm = sm.lever_arm(features.cloud, mask=seen, normals=features.normals)
+    assert 0.3 < arm < pose_graph.LEVER_ARM_M
+    assert match.sqrt_information[2, 2] == pytest.approx(
+        arm / (pose_graph.LEVER_ARM_M * pose_graph.MATCH_SIGMA_RAD), rel=0.05)
 
 
 def test_a_match_of_scans_that_share_little_is_accepted_on_its_consistency():

@@ -21,6 +21,7 @@ from frontier_tree_explorer.core.scan_matching import (
     consistency_counts,
     direction_histogram,
     facing,
+    lever_arm,
     match_scans,
     matching_ratio,
     normal_information,
@@ -416,6 +417,19 @@ def test_normal_information_of_a_corridor_and_of_a_room():
     assert abs(vecs[0, 0]) == pytest.approx(1.0, abs=1e-6)
     room_vals = np.linalg.eigvalsh(normal_information(raycast(room_segments(), [3.0, 3.0, 0.0])))
     assert room_vals[0] > 0.2 * room_vals[1]
+
+
+def test_lever_arm_of_one_wall_is_its_spread_and_a_door_frame_turns_a_match_freely():
+    xs = np.arange(-2.0, 2.0, 0.01)
+    wall = np.c_[xs + 5.0, np.full_like(xs, 2.0)]  # 4 m of wall, 5 m off to the side
+    # a heading error moves the wall's ends across it by +-2 m times the error: the spread of
+    # its points along it (std of a uniform 4 m), wherever the centre of the turn
+    assert lever_arm(wall) == pytest.approx(4.0 / np.sqrt(12.0), rel=0.02)
+    room = raycast(room_segments(), [3.0, 3.0, 0.0])
+    door = room[np.hypot(*(room - room[np.argmin(room[:, 0])]).T) < 0.4]  # 0.4 m of a corner
+    assert lever_arm(room) > 2.0
+    assert lever_arm(door) < 0.4
+    assert lever_arm(room, mask=np.zeros(len(room), dtype=bool)) == 0.0
 
 
 # ------------------------------------------------------------------------------------------
