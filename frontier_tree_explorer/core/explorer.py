@@ -882,9 +882,12 @@ class Explorer:
         covariance as a return's ``extra``). The node itself then joins the parent's map only
         once localized on it (``_join_localized``): merged on its arrival edge instead, off by
         0.27 m where the keyframe had matched to 4 mm (office start 0), its walls narrowed a
-        door and two hall runs gave up a room (docs/RESULTS.md, eighteenth session).
+        door and two hall runs gave up a room (docs/RESULTS.md, eighteenth session). Never at
+        the root: the return to it leaves scans near the map's anchor, which the final
+        refinement places the map by; closed from keyframes, lab_a starts 0, 4 and 8 had their
+        whole maps placed off (0.989, 0.9886, 0.9885; with the return 0.9917, 0.9944, 0.9964).
         """
-        if not self.config.explore.induce_from_keyframes:
+        if not self.config.explore.induce_from_keyframes or parent == self.tree.root:
             return None
         poses = self._poses()
         children = {c for c in self.tree.children(parent) if self.tree.nodes[c].visited}

@@ -104,18 +104,21 @@ def test_bfs_closes_the_parents_loop_from_the_last_sibling(from_last_sibling: bo
 
 
 
-def test_bfs_can_close_a_parents_loop_from_a_keyframe_near_it() -> None:
-    """Office start 0, BFS with ``explore.induce_from_keyframes``: where the last sibling's own
-    match fails, a keyframe taken near the parent between its children closes the loop
-    (``Explorer._induce_from_keyframe``), its match agreeing with the truth."""
+@pytest.mark.parametrize('start_index', [0, 6])
+def test_bfs_can_close_a_parents_loop_from_a_keyframe_near_it(start_index: int) -> None:
+    """Office, BFS with ``explore.induce_from_keyframes``: where the last sibling's own match
+    fails, a keyframe taken near the parent between its children closes the loop
+    (``Explorer._induce_from_keyframe``), its match agreeing with the truth; never the root's
+    loop, to which the robot drives back (start 6 closed it from a keyframe before)."""
     gt = load_map('office')
     config = ExplorerConfig().replace(explore__induce_from_keyframes=True)
-    result = run_exploration(gt, config, start_poses(gt, 10, config.robot.radius)[0])
+    result = run_exploration(gt, config, start_poses(gt, 10, config.robot.radius)[start_index])
     assert result.summary['completed'] and result.summary['false_loop_closings'] == 0
     from_keyframes = [c for c in result.explorer.loop_closures if c.keyframe is not None]
     assert from_keyframes
     for closure in from_keyframes:
         assert closure.kind == 'induced'
+        assert closure.node != result.explorer.tree.root
         truth = relative(result.node_truth[closure.node], result.scan_truth[closure.keyframe])
         assert np.hypot(*(closure.z[:2] - truth[:2])) < 0.05
         assert np.hypot(*truth[:2]) < 3.5  # taken near the parent
