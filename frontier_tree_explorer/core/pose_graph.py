@@ -828,9 +828,10 @@ def _match_whitening(
     part of ``cloud`` (N, 2): the points the other cloud also saw (``scan_matching.overlap``);
     ``normals`` are the cloud's.
     """
-    arm = sm.lever_arm(cloud, mask=seen, normals=normals)
+    line = sm.line_information(cloud, mask=seen, normals=normals)
+    arm = sm.lever_arm_of(line)
     heading_sigma = MATCH_SIGMA_RAD * max(1.0, LEVER_ARM_M / max(arm, 1e-3))
-    info = sm.normal_information(cloud, mask=seen, normals=normals)
+    info = line[:2, :2]  # the normal information (scan_matching.normal_information)
     vals, vecs = np.linalg.eigh(info)
     top = max(float(vals[-1]), 1e-12)
     scaled = np.maximum(vals / top, INFORMATION_FLOOR)

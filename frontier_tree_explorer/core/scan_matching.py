@@ -667,17 +667,15 @@ def normal_information(
     return vectors.T @ vectors / len(vectors)
 
 
-def lever_arm(
+def line_information(
     points: ArrayLike, *, mask: NDArray[np.bool_] | None = None, normals: Normals | None = None
-) -> float:
-    """Return how far [m] the ``(N, 2)`` points' surfaces lie from where they turn a match.
+) -> FloatArray:
+    """Return point-to-line ICP's ``(3, 3)`` information (x, y, heading) of ``(N, 2)`` points.
 
-    Point-to-line ICP's information (per point: ``n`` across, ``n . perp(p)`` for the heading)
-    with the translation marginalized out (its Schur complement, the same about any centre)
-    over the largest translation information: a heading error of ``d`` moves the surfaces by
-    about ``lever_arm * d``. Points spread over a room give metres; a few metres of one wall
-    and a door frame seen through a door, tens of centimetres. ``mask`` and ``normals`` as in
-    ``normal_information``; 0 without points.
+    The mean of ``J^T J`` over the points with a defined normal ``n``, ``J = [n_x, n_y,
+    n . perp(p)]``: what a match on these surfaces pins, the heading about the frame's origin.
+    Its translation block is ``normal_information``. ``mask`` and ``normals`` as there; zeros
+    without points.
     """
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     vectors, defined = _normals_of(p, normals)
@@ -685,9 +683,29 @@ def lever_arm(
         defined = defined & mask
     n, p = vectors[defined], p[defined]
     if len(n) == 0:
-        return 0.0
+        return np.zeros((3, 3))
     jac = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * p[:, 0] - n[:, 0] * p[:, 1]])
-    info = jac.T @ jac / len(jac)
+    return jac.T @ jac / len(jac)
+
+
+def lever_arm(
+    points: ArrayLike, *, mask: NDArray[np.bool_] | None = None, normals: Normals | None = None
+) -> float:
+    """Return how far [m] the ``(N, 2)`` points' surfaces lie from where they turn a match.
+
+    ``lever_arm_of`` their ``line_information``: a heading error of ``d`` moves the surfaces by
+    about ``lever_arm * d``. Points spread over a room give metres; a few metres of one wall
+    and a door frame seen through a door, tens of centimetres. ``mask`` and ``normals`` as in
+    ``normal_information``; 0 without points.
+    """
+    return lever_arm_of(line_information(points, mask=mask, normals=normals))
+
+
+def lever_arm_of(information: ArrayLike) -> float:
+    """The lever arm [m] of a ``(3, 3)`` ``line_information``: its heading information with
+    the translation marginalized out (the Schur complement, the same about any centre) over
+    the largest translation information, square-rooted; 0 when nothing is pinned."""
+    info = np.asarray(information, dtype=float).reshape(3, 3)
     translation, coupling = info[:2, :2], info[:2, 2]
     top = float(np.linalg.eigvalsh(translation)[-1])
     if top <= 0.0:

@@ -22,6 +22,8 @@ from frontier_tree_explorer.core.scan_matching import (
     direction_histogram,
     facing,
     lever_arm,
+    lever_arm_of,
+    line_information,
     match_scans,
     matching_ratio,
     normal_information,
@@ -430,6 +432,20 @@ def test_lever_arm_of_one_wall_is_its_spread_and_a_door_frame_turns_a_match_free
     assert lever_arm(room) > 2.0
     assert lever_arm(door) < 0.4
     assert lever_arm(room, mask=np.zeros(len(room), dtype=bool)) == 0.0
+
+
+def test_line_information_holds_the_normal_information_and_the_lever_arm():
+    room = raycast(room_segments(), [3.0, 3.0, 0.0])
+    half = np.arange(len(room)) % 2 == 0
+    info = line_information(room, mask=half)
+    assert info.shape == (3, 3)
+    np.testing.assert_allclose(info, info.T)
+    np.testing.assert_allclose(info[:2, :2], normal_information(room, mask=half), atol=1e-12)
+    assert lever_arm_of(info) == pytest.approx(lever_arm(room, mask=half))
+    # about the origin, a pure turn moves each point by |p| along its wall's tangent: the
+    # heading information is then the mean of (n . perp(p))^2, not 0
+    assert info[2, 2] > 1.0
+    assert not line_information(room, mask=np.zeros(len(room), dtype=bool)).any()
 
 
 # ------------------------------------------------------------------------------------------
