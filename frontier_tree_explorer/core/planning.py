@@ -358,9 +358,11 @@ def _astar_budget(
     rows, cols = mask.shape
     width = cols + 2
     free = bytes(np.pad(mask, 1, constant_values=False).astype(np.uint8).ravel())
+    # the costs read through a memoryview, as Python floats: converting the whole grid to a
+    # list (``tolist``) took 40-50 % of the time of the hall's queries
     weight = (
         None if cell_cost is None
-        else np.pad(np.asarray(cell_cost, dtype=float), 1, constant_values=1.0).ravel().tolist()
+        else memoryview(np.pad(np.asarray(cell_cost, dtype=float), 1, constant_values=1.0).ravel())
     )
     s = (start[0] + 1) * width + start[1] + 1
     g = (goal[0] + 1) * width + goal[1] + 1
