@@ -344,6 +344,7 @@ class Simulator:
         gx = (o[:, 0] - self._ox0) / res
         gy = (o[:, 1] - self._oy0) / res
         dx, dy = np.cos(ang), np.sin(ang)
+        sx, sy = dx / res, dy / res  # [cells] per metre along the ray
         with np.errstate(divide='ignore'):
             inv_x = np.where(dx != 0.0, res / np.abs(dx), np.inf)  # [m] per cell along x
             inv_y = np.where(dy != 0.0, res / np.abs(dy), np.inf)
@@ -353,18 +354,20 @@ class Simulator:
         for _ in range(100000):
             if idx.size == 0:
                 break
-            fx = gx + t * (dx / res)
-            fy = gy + t * (dy / res)
+            fx = gx + t * sx
+            fy = gy + t * sy
             cx = np.floor(fx)
             cy = np.floor(fy)
-            row = np.clip(cy, 0, rows - 1).astype(np.int64)
-            flat = row * cols + np.clip(cx, 0, cols - 1).astype(np.int64)
+            # np.minimum(np.maximum()) is np.clip without its Python-level overhead, which on
+            # a scan's ~1400 beams costs more than the clipping itself
+            row = np.minimum(np.maximum(cy, 0.0), rows - 1).astype(np.int64)
+            flat = row * cols + np.minimum(np.maximum(cx, 0.0), cols - 1).astype(np.int64)
             hit = self._occ_flat[flat]
             stop = hit | (t > limit)
             if stop.any():
                 out[idx[hit]] = t[hit]
                 keep = ~stop
-                idx, gx, gy, dx, dy = idx[keep], gx[keep], gy[keep], dx[keep], dy[keep]
+                idx, gx, gy, sx, sy = idx[keep], gx[keep], gy[keep], sx[keep], sy[keep]
                 inv_x, inv_y, pos_x, pos_y = inv_x[keep], inv_y[keep], pos_x[keep], pos_y[keep]
                 t, fx, fy = t[keep], fx[keep], fy[keep]
                 cx, cy, flat = cx[keep], cy[keep], flat[keep]
