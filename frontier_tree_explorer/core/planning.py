@@ -79,6 +79,14 @@ def _check_mask(traversable: ArrayLike) -> NDArray[np.bool_]:
     return mask.astype(bool, copy=False)
 
 
+def _check_states(states: ArrayLike) -> NDArray[np.int8]:
+    s = np.asarray(states)
+    if s.ndim != 2:
+        msg = f'states must be a (rows, cols) array, got shape {s.shape}'
+        raise PlanningError(msg)
+    return s
+
+
 def _check_cell(cell: ArrayLike, shape: tuple[int, int], name: str) -> tuple[int, int]:
     rc = np.asarray(cell).reshape(-1)
     if rc.size != 2 or not np.all(np.isfinite(rc.astype(float))):
@@ -99,22 +107,33 @@ def clearance_map(
     Obstacles are ``OCCUPIED`` cells (and ``UNKNOWN`` ones, and the outside of the grid, with
     ``unknown_is_obstacle``); obstacle cells get 0, and every cell gets ``inf`` without obstacles.
     """
-    s = np.asarray(states)
-    if s.ndim != 2:
-        msg = f'states must be a (rows, cols) array, got shape {s.shape}'
-        raise PlanningError(msg)
+    s = _check_states(states)
     if not (math.isfinite(resolution) and resolution > 0):
         msg = f'resolution must be > 0 and finite, got {resolution!r}'
         raise PlanningError(msg)
-    obstacle = s == OCCUPIED
     if unknown_is_obstacle:
-        obstacle = np.pad(obstacle | (s == UNKNOWN), 1, constant_values=True)
+        return _clearance_from_unknown(s, resolution)
+    obstacle = s == OCCUPIED
     if not obstacle.any():
         return np.full(s.shape, np.inf)
-    dist = ndimage.distance_transform_edt(~obstacle) * resolution
-    if unknown_is_obstacle:
-        dist = dist[1:-1, 1:-1]
-    return dist
+    return ndimage.distance_transform_edt(~obstacle) * resolution
+
+
+def _clearance_from_unknown(states: NDArray[np.int8], resolution: float) -> NDArray[np.float64]:
+    """``clearance_map`` [m] with ``UNKNOWN`` cells and the grid's outside as obstacles.
+
+    The distance transform runs on the bounding box of the known cells (``known_window``)
+    padded by one obstacle cell, for the same result as on the whole grid: outside the box
+    every cell is unknown (0), and from a cell inside it no obstacle outside the box is nearer
+    than the ring of cells just around the box, which the padding stands for.
+    """
+    out = np.zeros(states.shape)
+    window = known_window(states)
+    inner = states[window]
+    if inner.size:
+        obstacle = np.pad((inner == OCCUPIED) | (inner == UNKNOWN), 1, constant_values=True)
+        out[window] = (ndimage.distance_transform_edt(~obstacle) * resolution)[1:-1, 1:-1]
+    return out
 
 
 def inflate_with_clearance(
@@ -134,10 +153,20 @@ def inflate_with_clearance(
 def inflate(
     states: ArrayLike, resolution: float, radius: float, *, unknown_is_obstacle: bool = False
 ) -> NDArray[np.bool_]:
-    """Return the ``(rows, cols)`` traversable mask of ``inflate_with_clearance``."""
-    return inflate_with_clearance(
-        states, resolution, radius, unknown_is_obstacle=unknown_is_obstacle
+    """Return the ``(rows, cols)`` traversable mask of ``inflate_with_clearance``.
+
+    Computed on the bounding box of the known cells (``known_window``), for the same mask as on
+    the whole grid: the unknown cells outside it are not traversable, and no obstacle of the
+    inflation lies there (the ring just around the box stands for those of
+    ``unknown_is_obstacle``).
+    """
+    s = _check_states(states)
+    window = known_window(s)
+    traversable = np.zeros(s.shape, dtype=bool)
+    traversable[window] = inflate_with_clearance(
+        s[window], resolution, radius, unknown_is_obstacle=unknown_is_obstacle
     )[0]
+    return traversable
 
 
 @dataclasses.dataclass(frozen=True)

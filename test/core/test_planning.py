@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from scipy import ndimage
 
 from frontier_tree_explorer.core.errors import PlanningError
 from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN
@@ -368,3 +369,39 @@ def test_a_cell_is_cut_off_when_its_traversable_cells_end_within_the_radius():
     edge[0, 0:3] = True
     assert cut_off(edge, (0, 0), 3.0)
     assert not cut_off(edge, (0, 0), 1.5)
+
+
+def _whole_grid_clearance(states: np.ndarray, res: float, unknown_is_obstacle: bool) -> np.ndarray:
+    """The clearance [m] from one distance transform over the whole (padded) grid."""
+    obstacle = states == OCCUPIED
+    if unknown_is_obstacle:
+        obstacle = np.pad(obstacle | (states == UNKNOWN), 1, constant_values=True)
+        return (ndimage.distance_transform_edt(~obstacle) * res)[1:-1, 1:-1]
+    if not obstacle.any():
+        return np.full(states.shape, np.inf)
+    return ndimage.distance_transform_edt(~obstacle) * res
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    arrays(np.int8, st.tuples(st.integers(1, 24), st.integers(1, 24)),
+           elements=st.sampled_from([FREE, OCCUPIED, UNKNOWN])),
+    st.integers(0, 8), st.integers(0, 8),
+)
+def test_inflation_on_the_known_window_equals_the_whole_grid(states, top, left) -> None:
+    """``inflate`` and the clearance to unknown cells, computed on the known cells' bounding
+    box, are exactly those of one distance transform over the whole grid."""
+    states = states.copy()
+    states[:top] = UNKNOWN  # unknown margins, as around a local map's known part
+    states[:, :left] = UNKNOWN
+    res, radius = 0.05, 0.12
+    for unknown_is_obstacle in (False, True):
+        clearance = _whole_grid_clearance(states, res, unknown_is_obstacle)
+        np.testing.assert_array_equal(
+            inflate(states, res, radius, unknown_is_obstacle=unknown_is_obstacle),
+            (states == FREE) & (clearance > radius),
+        )
+    np.testing.assert_array_equal(
+        clearance_map(states, res, unknown_is_obstacle=True),
+        _whole_grid_clearance(states, res, True),
+    )
