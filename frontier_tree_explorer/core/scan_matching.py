@@ -19,6 +19,7 @@ cloud's frame, so ``reference ~ transform_points(transform, current)``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 
@@ -43,6 +44,9 @@ MIN_POINTS = 10
 MAX_BHATTACHARYYA = float(-np.log(1e-12))
 # Neighbourhood of a surface normal (``normal_information``) [m]: many times the range noise.
 NORMAL_RADIUS = 0.3
+# How many clouds' normals ``surface_normals`` keeps: a cloud of 1000 points takes about 33 kB
+# (its bytes as the key, and the normals), 17 MB for all; the hall's refinement holds 333 scans.
+NORMALS_MEMO = 512
 
 FloatArray = NDArray[np.float64]
 # A cloud's surface normals (N, 2) and which of them are defined (N,): ``surface_normals``.
@@ -624,11 +628,23 @@ def surface_normals(
     cloud's origin (the scanner, which saw that face of the wall). A neighbourhood must span
     well over the range noise: over 6 points 1 cm apart, 1 cm of noise turns the normals enough
     to make a corridor look pinned along its length.
+
+    Memoized on the points' values (the last ``NORMALS_MEMO`` clouds; the arrays returned are
+    read-only): a node's or keyframe's cloud is matched many times, on arrival, in loop
+    closings and tracking, and again in the final refinement (the hall, start 0: 660 calls
+    for 335 clouds).
     """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    return _surface_normals(pts.tobytes(), int(neighbours), float(radius))
+
+
+@functools.lru_cache(maxsize=NORMALS_MEMO)
+def _surface_normals(data: bytes, neighbours: int, radius: float) -> Normals:
+    """``surface_normals`` of the ``(N, 2)`` float64 points held in ``data`` (read-only)."""
+    pts = np.frombuffer(data, dtype=float).reshape(-1, 2)
     k = min(neighbours, len(pts))
     if k < 3:
-        return np.zeros_like(pts), np.zeros(len(pts), dtype=bool)
+        return _read_only(np.zeros_like(pts), np.zeros(len(pts), dtype=bool))
     dist, idx = cKDTree(pts).query(pts, k=k, distance_upper_bound=radius)
     weight = np.isfinite(dist)  # (N, k): neighbours within the radius
     near = pts[np.where(weight, idx, 0)]  # (N, k, 2)
@@ -644,7 +660,14 @@ def surface_normals(
     normals = np.column_stack([-np.sin(along), np.cos(along)])
     towards_origin = np.einsum('ni,ni->n', normals, -pts) < 0
     normals[towards_origin] *= -1.0
-    return normals, count[:, 0] >= 3
+    return _read_only(normals, count[:, 0] >= 3)
+
+
+def _read_only(normals: FloatArray, defined: NDArray[np.bool_]) -> Normals:
+    """The normals (N, 2) and their mask (N,), made read-only: memoized, they are shared."""
+    normals.setflags(write=False)
+    defined.setflags(write=False)
+    return normals, defined
 
 
 def normal_information(

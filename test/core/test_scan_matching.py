@@ -526,3 +526,18 @@ def test_a_reference_tree_built_once_gives_the_same_match_and_must_fit_the_cloud
     assert tree_of(a, tree) is tree
     with pytest.raises(ValueError, match='cKDTree of'):
         overlap(a[:-1], b, own.transform, 0.1, reference_tree=tree)
+
+
+def test_surface_normals_are_memoized_on_the_points_values() -> None:
+    """A cloud passed again (another array, the same values) gets the same, read-only normals."""
+    rng = np.random.default_rng(5)
+    xs = np.linspace(-2.0, 2.0, 200)
+    cloud = np.column_stack([xs, 1.0 + rng.normal(0.0, 0.005, xs.size)])  # a wall ahead
+    normals, defined = surface_normals(cloud)
+    again = surface_normals(cloud.copy())
+    assert again[0] is normals and again[1] is defined
+    assert not normals.flags.writeable and not defined.flags.writeable
+    assert defined.all() and np.all(normals[:, 1] < -0.9)  # pointing back to the scanner
+    moved = surface_normals(cloud + [0.0, 0.5])  # other values: computed anew
+    assert moved[0] is not normals
+    np.testing.assert_allclose(moved[0], normals, atol=1e-9)
