@@ -297,19 +297,7 @@ class GridGraph:
         """
         src = np.asarray(sources).reshape(-1, 2)
         cells = [_check_cell(s, self.shape, 'source') for s in src]
-        out = np.full((len(cells), *self.shape), np.inf)
-        ok = [i for i, rc in enumerate(cells) if self.traversable[rc]]
-        if ok:
-            dist = csgraph.dijkstra(
-                self.matrix,
-                directed=True,
-                indices=[int(self.ids[cells[i]]) for i in ok],
-                limit=limit,
-            )
-            block = np.full((len(ok), *self.shape), np.inf)
-            block[:, self.traversable] = dist
-            out[ok] = block
-        return out
+        return self._fields_of([rc if self.traversable[rc] else None for rc in cells], limit)
 
     def fields(
         self, starts: ArrayLike, *, snap_radius_cells: float = 6
@@ -319,14 +307,27 @@ class GridGraph:
         Each start is first snapped to the graph (``snap_to_traversable``); a start that cannot
         be snapped gets an all-``inf`` field. One Dijkstra run for all of them on this graph.
         """
-        cells = [
+        return self._fields_of([
             snap_to_traversable(self.traversable, s, snap_radius_cells)
             for s in np.asarray(starts).reshape(-1, 2)
-        ]
+        ])
+
+    def _fields_of(
+        self, cells: list[tuple[int, int] | None], limit: float = np.inf
+    ) -> NDArray[np.float64]:
+        """``(K, rows, cols)`` distances [cells] from each of ``K`` traversable cells (all
+        ``inf`` for a None), one Dijkstra run written straight into the grids."""
         out = np.full((len(cells), *self.shape), np.inf)
         ok = [i for i, cell in enumerate(cells) if cell is not None]
         if ok:
-            out[ok] = self.distances([cells[i] for i in ok])
+            dist = csgraph.dijkstra(
+                self.matrix,
+                directed=True,
+                indices=[int(self.ids[cells[i]]) for i in ok],
+                limit=limit,
+            )
+            for row, i in enumerate(ok):
+                out[i][self.traversable] = dist[row]
         return out
 
     def path(
