@@ -282,12 +282,13 @@ class GridGraph:
             weights[k] = length
         indices = nbr[ok]
         data = np.broadcast_to(weights, (n, 8))[ok]
+        degree = ok.sum(axis=1)  # edges of each node
         if self.cell_cost is not None:
             # a step costs its length times the mean cost of the two cells it joins
             node_cost = self.cell_cost[mask]
-            data = data * 0.5 * (np.repeat(node_cost, ok.sum(axis=1)) + node_cost[indices])
+            data = data * 0.5 * (np.repeat(node_cost, degree) + node_cost[indices])
         indptr = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(ok.sum(axis=1), out=indptr[1:])
+        np.cumsum(degree, out=indptr[1:])
         self.matrix = csr_matrix((data, indices, indptr), shape=(n, n))
 
     def distances(self, sources: ArrayLike, *, limit: float = np.inf) -> NDArray[np.float64]:
