@@ -403,7 +403,8 @@ def _astar_budget(
         corner = (dr * width, dc) if (dr and dc) else None
         moves.append((dr * width + dc, length, corner))
     diag = SQRT2 - 2.0
-    closed = bytearray(len(free))
+    open_cells = bytearray(free)  # traversable and not yet expanded (one test per move)
+    open_cells[s] = 1  # the search starts at s whatever the mask says
     cost = {s: 0.0}
     came: dict[int, int] = {}
     heap = [(_octile(start[0] - goal[0], start[1] - goal[1]), 0.0, s)]
@@ -411,23 +412,24 @@ def _astar_budget(
     found = False
     while heap:
         _, _, u = heapq.heappop(heap)
-        if closed[u]:
+        if not open_cells[u]:  # expanded before (a stale heap entry)
             continue
         if u == g:
             found = True
             break
-        closed[u] = 1
+        open_cells[u] = 0
         expansions += 1
         if expansions > max_expansions:
             return 'budget', math.inf, [], expansions
         gu = cost[u]
+        wu = 1.0 if weight is None else weight[u]
         for off, length, corner in moves:
             v = u + off
-            if not free[v] or closed[v]:
+            if not open_cells[v]:
                 continue
             if corner is not None and not (free[u + corner[0]] and free[u + corner[1]]):
                 continue
-            ng = gu + (length if weight is None else length * 0.5 * (weight[u] + weight[v]))
+            ng = gu + (length if weight is None else length * 0.5 * (wu + weight[v]))
             if ng < cost.get(v, math.inf):
                 cost[v] = ng
                 came[v] = u
