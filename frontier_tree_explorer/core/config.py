@@ -149,7 +149,8 @@ class ExploreConfig:
     merge_only_child: bool = True
     # BFS, when the last sibling's match fails: close the parent's loop from a keyframe taken
     # near the parent (``Explorer._induce_from_keyframe``). Off: hall BFS 587.7 -> 555.9 m,
-    # shorter than DFS on 10 of 10, but lab_a's final maps 6 -> 1 of 10 at 0.99 (docs/RESULTS.md)
+    # shorter than DFS on 10 of 10, but the benchmark set's final maps 123 -> 119 of 140 at 0.99
+    # (lab_a 6 -> 4; docs/RESULTS.md, twentieth session)
     induce_from_keyframes: bool = False
     # "nearest" targets by the robot's distance on its current local map (the tree's edge
     # distances, node to node, where the map does not reach) instead of along the tree's edges.
