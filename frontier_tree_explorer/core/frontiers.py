@@ -55,6 +55,7 @@ from frontier_tree_explorer.core.errors import PlanningError
 from frontier_tree_explorer.core.grid import FREE, OCCUPIED, UNKNOWN, LocalGrid
 from frontier_tree_explorer.core.planning import (
     GridGraph,
+    check_states,
     inflate_with_clearance,
     snap_to_traversable,
 )
@@ -97,14 +98,6 @@ def extent_cells(cells: ArrayLike) -> float:
         return 0.0
     span = c.max(axis=0) - c.min(axis=0)
     return float(math.hypot(span[0], span[1])) + 1.0
-
-
-def _check_states(states: ArrayLike) -> NDArray[np.int8]:
-    s = np.asarray(states)
-    if s.ndim != 2:
-        msg = f'states must be a (rows, cols) array, got shape {s.shape}'
-        raise PlanningError(msg)
-    return s
 
 
 def robot_component(
@@ -172,7 +165,7 @@ def frontier_cells(
     With ``outside_unknown`` the cells beyond the grid's border count as UNKNOWN, so FREE border
     cells are frontiers. ``reachable`` (``reachable_region``) restricts the result when given.
     """
-    s = _check_states(states)
+    s = check_states(states)
     unknown = np.pad(s == UNKNOWN, 1, constant_values=outside_unknown)
     near = unknown[:-2, 1:-1] | unknown[2:, 1:-1] | unknown[1:-1, :-2] | unknown[1:-1, 2:]
     out = (s == FREE) & near
@@ -481,7 +474,7 @@ def find_frontier_groups(
     plus 1.5 cells. ``merged_states`` (same shape, current node's frame) applies the two-map
     rule when given; ``states`` defaults to ``grid.states()``.
     """
-    s = _check_states(grid.states() if states is None else states)
+    s = check_states(grid.states() if states is None else states)
     traversable, clearance = inflate_with_clearance(
         s, grid.resolution, radius, unknown_is_obstacle=unknown_is_obstacle
     )
@@ -492,7 +485,7 @@ def find_frontier_groups(
     )
     front = frontier_cells(s, reach)
     if merged_states is not None:
-        front = confirmed_frontiers(front, frontier_cells(_check_states(merged_states)))
+        front = confirmed_frontiers(front, frontier_cells(check_states(merged_states)))
     return segment_frontiers_with_stats(
         front,
         grid,

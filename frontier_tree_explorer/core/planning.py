@@ -79,7 +79,8 @@ def _check_mask(traversable: ArrayLike) -> NDArray[np.bool_]:
     return mask.astype(bool, copy=False)
 
 
-def _check_states(states: ArrayLike) -> NDArray[np.int8]:
+def check_states(states: ArrayLike) -> NDArray[np.int8]:
+    """``states`` as a ``(rows, cols)`` array of cell states; ``PlanningError`` otherwise."""
     s = np.asarray(states)
     if s.ndim != 2:
         msg = f'states must be a (rows, cols) array, got shape {s.shape}'
@@ -107,7 +108,7 @@ def clearance_map(
     Obstacles are ``OCCUPIED`` cells (and ``UNKNOWN`` ones, and the outside of the grid, with
     ``unknown_is_obstacle``); obstacle cells get 0, and every cell gets ``inf`` without obstacles.
     """
-    s = _check_states(states)
+    s = check_states(states)
     if not (math.isfinite(resolution) and resolution > 0):
         msg = f'resolution must be > 0 and finite, got {resolution!r}'
         raise PlanningError(msg)
@@ -160,7 +161,7 @@ def inflate(
     inflation lies there (the ring just around the box stands for those of
     ``unknown_is_obstacle``).
     """
-    s = _check_states(states)
+    s = check_states(states)
     window = known_window(s)
     traversable = np.zeros(s.shape, dtype=bool)
     traversable[window] = inflate_with_clearance(
