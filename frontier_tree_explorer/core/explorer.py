@@ -599,6 +599,13 @@ class Explorer:
         if self._ahead is not None:
             self._ahead.close()
 
+    def __enter__(self) -> Explorer:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        """Leaving a ``with`` block, by its end, an error or an interrupt: ``close``."""
+        self.close()
+
     def map_to_odom(self) -> NDArray[np.float64]:
         """Return the pose (3,) of the root (map) frame in the odometry frame."""
         if self._nearest is not None or self._odom_at_step is None or self._current is None:

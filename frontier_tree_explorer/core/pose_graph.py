@@ -429,6 +429,7 @@ _WORKER: dict[str, object] = {}
 
 
 def _start_worker(path: str, settings: MatchSettings) -> None:
+    processes.leave_interrupts_to_parent()
     with Path(path).open('rb') as scans:  # written by MatchWorkers._start
         clouds, free_endpoints = pickle.load(scans)
     _WORKER['scans'] = ScanSet(clouds, free_endpoints)
@@ -660,6 +661,7 @@ class SharedMatching:
 
 
 def _start_ahead(settings: MatchSettings) -> None:
+    processes.leave_interrupts_to_parent()
     _WORKER['scans'] = ScanSet({})
     _WORKER['settings'] = settings
 

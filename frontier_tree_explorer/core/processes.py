@@ -16,6 +16,7 @@ import multiprocessing
 import multiprocessing.context
 import multiprocessing.forkserver
 import os
+import signal
 import sys
 import types
 from collections.abc import Iterator
@@ -45,6 +46,14 @@ def main_script_hidden() -> Iterator[None]:
     finally:
         if main is not None:
             sys.modules['__main__'] = main
+
+
+def leave_interrupts_to_parent() -> None:
+    """A process's first step: ignore SIGINT, which Ctrl-C sends to the parent and its processes
+    alike. The parent stops them as it unwinds (its pools' shutdown); interrupted themselves,
+    they printed a traceback from their idle wait, or broke off a match the parent waited for.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def worker_context() -> multiprocessing.context.BaseContext:

@@ -142,13 +142,9 @@ def run_exploration(
     wall0 = time.perf_counter()
     start = as_pose(start_pose)
     sim = Simulator(gt, config, start)
-    explorer = Explorer(config)
-    try:
-        with _mappable_cells(gt, start, config) as mappable:
-            result = _explore(sim, explorer, config, gt, start, mappable, coverage_every,
-                              on_step)
-    finally:
-        explorer.close()  # its end did, unless it raised
+    # the explorer's processes stop however the run ends (its end stops them, unless it raised)
+    with Explorer(config) as explorer, _mappable_cells(gt, start, config) as mappable:
+        result = _explore(sim, explorer, config, gt, start, mappable, coverage_every, on_step)
     result.summary['wall_time_s'] = time.perf_counter() - wall0
     return result
 
@@ -259,7 +255,8 @@ def _mappable_cells(
     if processes.worker_count(config.refine.workers) > 1:
         try:
             executor = concurrent.futures.ProcessPoolExecutor(
-                max_workers=1, mp_context=multiprocessing.get_context('spawn')
+                max_workers=1, mp_context=multiprocessing.get_context('spawn'),
+                initializer=processes.leave_interrupts_to_parent,
             )
             with processes.main_script_hidden():  # the process starts here
                 future = executor.submit(metrics.mappable_free, gt, start, config)

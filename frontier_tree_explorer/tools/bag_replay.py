@@ -38,6 +38,7 @@ from frontier_tree_explorer.core.explorer import Decision, Explorer, Observation
 from frontier_tree_explorer.core.geometry import compose, inverse
 from frontier_tree_explorer.core.scan import PoseInterpolator, ScanData, merge_scans
 from frontier_tree_explorer.tools import bags
+from frontier_tree_explorer.tools.interrupts import Terminated, stop_on_sigterm, stop_report
 
 DEFAULT_NODE_SPACING = 2.0  # [m]
 DEFAULT_ARRIVAL_RADIUS = 0.5  # [m]
@@ -356,47 +357,49 @@ def replay(
             msg = f'cannot create output directory {out}: {exc}'
             raise BagError(msg) from exc
         explorer = Explorer(cfg)
-        frames = FrameAssembler(topics, pair_window)
-        counters = collections.Counter()
-        bar = _Progress(total, progress)
-        play0: tuple[float, float] | None = None  # (bag time, wall time) at the start
-        with (
-            (out / 'trajectory.tum').open('w') as traj,
-            (out / 'decisions.jsonl').open('w') as dec,
-        ):
-            state = _ReplayState(explorer, mount_arr, cfg, node_spacing, arrival_radius, traj, dec)
-            try:
-                for item in bag.messages([*topics, odom_topic]):
-                    if rate is not None:
-                        t_bag = 1e-9 * item.log_time_ns
-                        if play0 is None:
-                            play0 = (t_bag, time.monotonic())
-                        wait = (t_bag - play0[0]) / rate - (time.monotonic() - play0[1])
-                        if wait > 0.0:
-                            sleep(wait)
-                    if item.topic == odom_topic:
-                        t = bags.stamp_seconds(item.msg) or 1e-9 * item.log_time_ns
-                        frames.add_odom(t, bags.odometry_pose(item.msg))
-                        counters['odometry'] += 1
-                    else:
-                        stamp = bags.stamp_seconds(item.msg) or 1e-9 * item.log_time_ns
-                        frames.add_scan(item.topic, ScanData.from_message(item.msg, stamp))
-                        counters['scans'] += 1
-                    for frame in frames.ready():
+        with explorer:  # its processes stop however the replay ends
+            frames = FrameAssembler(topics, pair_window)
+            counters = collections.Counter()
+            bar = _Progress(total, progress)
+            play0: tuple[float, float] | None = None  # (bag time, wall time) at the start
+            with (
+                (out / 'trajectory.tum').open('w') as traj,
+                (out / 'decisions.jsonl').open('w') as dec,
+            ):
+                state = _ReplayState(
+                    explorer, mount_arr, cfg, node_spacing, arrival_radius, traj, dec
+                )
+                try:
+                    for item in bag.messages([*topics, odom_topic]):
+                        if rate is not None:
+                            t_bag = 1e-9 * item.log_time_ns
+                            if play0 is None:
+                                play0 = (t_bag, time.monotonic())
+                            wait = (t_bag - play0[0]) / rate - (time.monotonic() - play0[1])
+                            if wait > 0.0:
+                                sleep(wait)
+                        if item.topic == odom_topic:
+                            t = bags.stamp_seconds(item.msg) or 1e-9 * item.log_time_ns
+                            frames.add_odom(t, bags.odometry_pose(item.msg))
+                            counters['odometry'] += 1
+                        else:
+                            stamp = bags.stamp_seconds(item.msg) or 1e-9 * item.log_time_ns
+                            frames.add_scan(item.topic, ScanData.from_message(item.msg, stamp))
+                            counters['scans'] += 1
+                        for frame in frames.ready():
+                            state.frame(frame, frames.odometry)
+                        bar.update(1, f'nodes {len(explorer.tree.nodes)} steps {state.steps}')
+                    for frame in frames.flush():
                         state.frame(frame, frames.odometry)
-                    bar.update(1, f'nodes {len(explorer.tree.nodes)} steps {state.steps}')
-                for frame in frames.flush():
-                    state.frame(frame, frames.odometry)
-            finally:
-                bar.close()
-    if state.steps == 0:
-        msg = (
-            f'bag {bag_path}: no frame could be used (no odometry on {odom_topic}, or no valid '
-            f'reading in any scan): {state.skipped} frames skipped'
-        )
-        raise BagError(msg)
-    explorer.finish_map()
-    explorer.close()  # the bag ended: nothing more to match ahead
+                finally:
+                    bar.close()
+            if state.steps == 0:
+                msg = (
+                    f'bag {bag_path}: no frame could be used (no odometry on {odom_topic}, or no '
+                    f'valid reading in any scan): {state.skipped} frames skipped'
+                )
+                raise BagError(msg)
+            explorer.finish_map()
     grid = explorer.global_map()
     grid.save_map_server(out / 'map')
     (out / 'tree.json').write_text(json.dumps(tree_record(explorer), indent=1) + '\n')
@@ -635,25 +638,30 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the replay; return the exit status (0 ok, 1 bad bag, topics or parameters)."""
     args = build_parser().parse_args(argv)
-    try:
-        cfg = ExplorerConfig.from_yaml(args.params) if args.params else ExplorerConfig()
-        summary = replay(
-            args.bag,
-            args.out,
-            config=cfg,
-            scan_topics=args.scan_topics,
-            odom_topic=args.odom_topic,
-            mounts=args.mount,
-            rate=args.rate,
-            node_spacing=args.node_spacing,
-            arrival_radius=args.arrival_radius,
-            pair_window=args.pair_window,
-            progress=not args.no_progress,
-            plot=not args.no_plot,
-        )
-    except FrontierTreeError as exc:
-        print(f'frontier-tree-replay: error: {exc}', file=sys.stderr)
-        return 1
+    with stop_on_sigterm():
+        try:
+            cfg = ExplorerConfig.from_yaml(args.params) if args.params else ExplorerConfig()
+            summary = replay(
+                args.bag,
+                args.out,
+                config=cfg,
+                scan_topics=args.scan_topics,
+                odom_topic=args.odom_topic,
+                mounts=args.mount,
+                rate=args.rate,
+                node_spacing=args.node_spacing,
+                arrival_radius=args.arrival_radius,
+                pair_window=args.pair_window,
+                progress=not args.no_progress,
+                plot=not args.no_plot,
+            )
+        except FrontierTreeError as exc:
+            print(f'frontier-tree-replay: error: {exc}', file=sys.stderr)
+            return 1
+        except (KeyboardInterrupt, Terminated) as exc:
+            word, code = stop_report(exc)
+            print(f'frontier-tree-replay: {word}', file=sys.stderr)
+            return code
     print(
         f'replayed {summary["scans"]} scans, {summary["steps"]} steps: {summary["nodes"]} nodes '
         f'({summary["active_nodes"]} visited), {summary["accidental_loop_closings"]} accidental '

@@ -44,7 +44,14 @@ from typing import Any
 
 import numpy as np
 
+from frontier_tree_explorer.core import processes
 from frontier_tree_explorer.core.config import STRATEGIES, ExplorerConfig
+from frontier_tree_explorer.tools.interrupts import (
+    Terminated,
+    raise_on_sigterm,
+    stop_on_sigterm,
+    stop_report,
+)
 from frontier_tree_explorer.tools.sim_cli import (
     EXIT_BAD_INPUT,
     EXIT_OK,
@@ -152,11 +159,24 @@ _WORKER_MAP: Any = None
 def _init_worker(gt: Any, log_level: int) -> None:
     global _WORKER_MAP
     _WORKER_MAP = gt
+    # the bench stops its workers with SIGTERM (``_stop_workers``), which ends a run as Ctrl-C
+    # does; Ctrl-C itself, which the terminal sends to them too, would interrupt them twice
+    processes.leave_interrupts_to_parent()
+    raise_on_sigterm()
     logging.basicConfig(level=log_level, format='%(levelname)s %(name)s: %(message)s', force=True)
 
 
 def _run_in_worker(job: Job) -> Outcome:
     return run_job(_WORKER_MAP, job)
+
+
+def _stop_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
+    """Stop an interrupted bench's workers now: drop the runs not begun, and SIGTERM the
+    workers, whose runs then end as on Ctrl-C (their processes stopped). Left alone, a SIGTERM
+    to the bench would leave them running, and the pool's exit would wait for their runs."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    for worker in multiprocessing.active_children():  # the bench starts no other processes
+        worker.terminate()
 
 
 class _Progress:
@@ -231,9 +251,8 @@ def run_jobs(
                                 error=f'worker failed: {type(exc).__name__}: {exc}',
                             )
                         done(i, outcome)
-                except KeyboardInterrupt:
-                    for future in futures:
-                        future.cancel()
+                except (KeyboardInterrupt, Terminated):
+                    _stop_workers(pool)
                     raise
     finally:
         bar.close()
@@ -508,14 +527,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             f'{len(strategies)} strategies) on {workers} process(es)', file=sys.stderr,
         )
     t0 = time.perf_counter()
-    try:
-        outcomes = run_jobs(
-            gt, jobs, workers, progress=not (args.quiet or args.no_progress),
-            log_level=logging.getLogger().level,
-        )
-    except KeyboardInterrupt:
-        _fail('interrupted')
-        return 130
+    with stop_on_sigterm():
+        try:
+            outcomes = run_jobs(
+                gt, jobs, workers, progress=not (args.quiet or args.no_progress),
+                log_level=logging.getLogger().level,
+            )
+        except (KeyboardInterrupt, Terminated) as exc:
+            word, code = stop_report(exc)
+            _fail(word)
+            return code
     wall = time.perf_counter() - t0
     table = markdown_table(outcomes, strategies)
     comparisons = [

@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from frontier_tree_explorer.tools.interrupts import Terminated, stop_on_sigterm, stop_report
+
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the folder holding frontier_tree_explorer/
 DEFAULT_MAP = 'small_room'  # completes in about a minute of simulated time
 DEFAULT_RTF = 3.0
@@ -307,10 +309,13 @@ def main(argv: list[str] | None = None) -> int:
         print('frontier-tree-demo: --real-time-factor and --timeout must be > 0, '
               '--start-index >= 0', file=sys.stderr)
         return 2
-    try:
-        return run_demo(args)
-    except KeyboardInterrupt:
-        return 130
+    with stop_on_sigterm():  # SIGTERM too stops the nodes it started
+        try:
+            return run_demo(args)
+        except (KeyboardInterrupt, Terminated) as exc:
+            word, code = stop_report(exc)
+            print(f'frontier-tree-demo: {word}', file=sys.stderr)
+            return code
 
 
 if __name__ == '__main__':

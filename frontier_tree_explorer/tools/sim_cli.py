@@ -29,6 +29,7 @@ import numpy as np
 from frontier_tree_explorer.core.config import STRATEGIES, ExplorerConfig
 from frontier_tree_explorer.core.errors import ConfigError, MapFileError
 from frontier_tree_explorer.core.geometry import inverse, transform_points
+from frontier_tree_explorer.tools.interrupts import Terminated, stop_on_sigterm, stop_report
 
 PROG = 'frontier-tree-sim'
 N_START_POSES = 10  # --start-index picks one of this many spread start poses per map
@@ -317,19 +318,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         _fail(f'cannot create the output directory {out_dir}: {exc}')
         return EXIT_BAD_INPUT
-    try:
-        from frontier_tree_explorer.sim.runner import run_exploration
+    with stop_on_sigterm():
+        try:
+            from frontier_tree_explorer.sim.runner import run_exploration
 
-        result = run_exploration(gt, config, start)
-        summary = write_outputs(out_dir, result, f'{gt.name}: {config.explore.strategy}')
-    except KeyboardInterrupt:
-        _fail('interrupted')
-        return 130
-    except Exception as exc:  # the run failed inside the exploration: report, no traceback
-        if LOG.isEnabledFor(logging.DEBUG):
-            traceback.print_exc()
-        _fail(f'the exploration failed: {type(exc).__name__}: {exc}')
-        return EXIT_RUN_FAILED
+            result = run_exploration(gt, config, start)
+            summary = write_outputs(out_dir, result, f'{gt.name}: {config.explore.strategy}')
+        except (KeyboardInterrupt, Terminated) as exc:
+            word, code = stop_report(exc)
+            _fail(word)
+            return code
+        except Exception as exc:  # the run failed inside the exploration: report, no traceback
+            if LOG.isEnabledFor(logging.DEBUG):
+                traceback.print_exc()
+            _fail(f'the exploration failed: {type(exc).__name__}: {exc}')
+            return EXIT_RUN_FAILED
     if not args.quiet:
         print(f'{summary_line(summary, label)} -> {out_dir}')
     return EXIT_OK
