@@ -6,6 +6,8 @@ frame ``a``) expressed in the frame ``a`` is given in. Returned angles lie in ``
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -13,7 +15,13 @@ Pose = NDArray[np.float64]
 
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64] | float:
-    """Wrap angles [rad] to ``(-pi, pi]`` (element-wise for arrays)."""
+    """Wrap angles [rad] to ``(-pi, pi]`` (element-wise for arrays).
+
+    A single float takes Python's float modulo, which rounds as ``np.mod`` does (the explorer
+    and the simulator wrap one angle at a time, tens of thousands of times a run).
+    """
+    if isinstance(angle, float | int):
+        return math.pi - ((math.pi - float(angle)) % (2.0 * math.pi))
     wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
     return float(wrapped) if wrapped.ndim == 0 else wrapped
 
@@ -26,16 +34,16 @@ def as_pose(pose: ArrayLike) -> Pose:
 
 def compose(a: ArrayLike, b: ArrayLike) -> Pose:
     """Return ``a (+) b``: pose ``b``, given in frame ``a``, expressed in ``a``'s parent frame."""
-    ax, ay, at = np.asarray(a, dtype=float)
-    bx, by, bt = np.asarray(b, dtype=float)
-    c, s = np.cos(at), np.sin(at)
+    ax, ay, at = np.asarray(a, dtype=float).tolist()
+    bx, by, bt = np.asarray(b, dtype=float).tolist()
+    c, s = math.cos(at), math.sin(at)
     return np.array([ax + c * bx - s * by, ay + s * bx + c * by, wrap_angle(at + bt)])
 
 
 def inverse(a: ArrayLike) -> Pose:
     """Return ``(-) a``, so that ``compose(a, inverse(a))`` is the identity."""
-    x, y, t = np.asarray(a, dtype=float)
-    c, s = np.cos(t), np.sin(t)
+    x, y, t = np.asarray(a, dtype=float).tolist()
+    c, s = math.cos(t), math.sin(t)
     return np.array([-c * x - s * y, s * x - c * y, wrap_angle(-t)])
 
 

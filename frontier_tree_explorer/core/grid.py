@@ -14,6 +14,7 @@ another frame by a rigid transform (``transformed``, the paper's ref. 22), merge
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -78,7 +79,21 @@ class LocalGrid:
     def states(
         self, free_probability: float = 0.35, occupied_probability: float = 0.65
     ) -> NDArray[np.int8]:
-        """Return ``UNKNOWN`` / ``FREE`` / ``OCCUPIED`` per cell by thresholds on ``P(O)``."""
+        """Return ``UNKNOWN`` / ``FREE`` / ``OCCUPIED`` per cell by thresholds on ``P(O)``.
+
+        The thresholds are compared on the log-odds themselves, at the cuts of
+        ``_log_odds_cuts``, which give every cell the state that comparing its
+        ``occupancy_probability`` gives, without an exponential per cell.
+        """
+        lo = self.log_odds
+        if np.issubdtype(lo.dtype, np.floating) and free_probability < occupied_probability:
+            free_cut, occupied_cut = _log_odds_cuts(
+                float(free_probability), float(occupied_probability), lo.dtype.str
+            )
+            # UNKNOWN (-1), + 1 if free (0), + 2 if occupied (1): the two never hold together
+            out = (lo < free_cut).view(np.int8) + UNKNOWN
+            out += 2 * (lo > occupied_cut).view(np.int8)
+            return out
         p = self.occupancy_probability()
         out = np.full(self.shape, UNKNOWN, dtype=np.int8)
         out[p < free_probability] = FREE
@@ -410,6 +425,45 @@ def visible_unknown(
     marked = np.zeros(side * side, dtype=bool)
     marked[(beam_rows[unknown] + half) * side + beam_cols[unknown] + half] = True
     return int(np.count_nonzero(marked))
+
+
+def _probability(log_odds: np.floating) -> float:
+    """``P(O)`` of one log-odds value, computed as ``LocalGrid.occupancy_probability`` does."""
+    return float(1.0 / (1.0 + np.exp(-np.float64(log_odds))))
+
+
+@functools.lru_cache(maxsize=16)
+def _log_odds_cuts(
+    free_probability: float, occupied_probability: float, dtype: str
+) -> tuple[np.floating, np.floating]:
+    """Return ``(f, o)`` in ``dtype`` with ``P(l) < free_probability`` iff ``l < f`` and
+    ``P(l) > occupied_probability`` iff ``l > o``, for every log-odds ``l`` of that dtype.
+
+    ``P`` is non-decreasing in ``l``, so each threshold cuts the dtype's values in two: ``f`` is
+    the smallest value whose ``P`` reaches ``free_probability``, ``o`` the largest whose ``P``
+    stays at or below ``occupied_probability``, found by stepping from the logit to the
+    neighbouring representable values (a step or two). Written here because no library gives
+    the exact cut of a rounded sigmoid.
+    """
+    kind = np.dtype(dtype).type
+    down, up = kind(-np.inf), kind(np.inf)
+
+    def cut(probability: float, below: bool) -> np.floating:
+        # below: the smallest l with P(l) >= p; else the largest l with P(l) <= p
+        t = kind(math.log(probability / (1.0 - probability)))
+        if below:
+            while _probability(np.nextafter(t, down)) >= probability:
+                t = np.nextafter(t, down)
+            while _probability(t) < probability:
+                t = np.nextafter(t, up)
+        else:
+            while _probability(np.nextafter(t, up)) <= probability:
+                t = np.nextafter(t, up)
+            while _probability(t) > probability:
+                t = np.nextafter(t, down)
+        return t
+
+    return cut(free_probability, True), cut(occupied_probability, False)
 
 
 def merge_grids(

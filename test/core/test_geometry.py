@@ -42,6 +42,12 @@ def test_wrap_angle_range_and_ends():
     np.testing.assert_allclose(out, [math.pi, 0.5, 7.0 - 2 * math.pi])
 
 
+@given(st.floats(-1e6, 1e6, allow_nan=False))
+def test_wrap_angle_of_a_float_rounds_as_the_array_path(a):
+    assert wrap_angle(a) == wrap_angle(np.array([a]))[0]
+    assert isinstance(wrap_angle(np.float64(a)), float)
+
+
 @given(angle)
 def test_wrap_angle_property(a):
     w = wrap_angle(a)

@@ -29,6 +29,43 @@ def small_grid(rows=5, cols=15):
     return LocalGrid(np.zeros((rows, cols), np.float32), 0.1, np.array([-0.25, -0.25]))
 
 
+# ----------------------------------------------------------------------------- cell states
+
+
+def states_from_probability(grid, free_probability, occupied_probability):
+    """The thresholds on ``occupancy_probability`` itself (what ``states`` must equal)."""
+    p = grid.occupancy_probability()
+    out = np.full(grid.shape, UNKNOWN, dtype=np.int8)
+    out[p < free_probability] = FREE
+    out[p > occupied_probability] = OCCUPIED
+    return out
+
+
+@pytest.mark.parametrize('dtype', [np.float32, np.float64, np.float16])
+@pytest.mark.parametrize('thresholds', [(0.42, 0.65), (0.35, 0.65), (0.1, 0.9), (0.49, 0.51)])
+def test_states_equal_the_probability_thresholds_next_to_the_cuts(dtype, thresholds):
+    fp, op = thresholds
+    values = [np.random.default_rng(0).uniform(-5.0, 5.0, 20000).astype(dtype)]
+    for p in thresholds:  # every representable value within 200 steps of each logit
+        centre = np.array([math.log(p / (1.0 - p))], dtype=dtype)
+        up, down = centre.copy(), centre.copy()
+        for _ in range(200):
+            up, down = np.nextafter(up, dtype(np.inf)), np.nextafter(down, dtype(-np.inf))
+            values += [up, down]
+    special_values = np.array([np.nan, np.inf, -np.inf, 0.0, -4.0, 4.0], dtype=dtype)
+    grid = LocalGrid(np.concatenate([*values, special_values]).reshape(1, -1), 0.05, np.zeros(2))
+    np.testing.assert_array_equal(grid.states(fp, op), states_from_probability(grid, fp, op))
+    assert grid.states(fp, op)[0, -6] == UNKNOWN  # nan
+
+
+def test_states_hand_computed():
+    grid = LocalGrid(np.array([[-1.0, -0.2, 0.0, 0.5, 1.0]], np.float32), 0.1, np.zeros(2))
+    # P(O) = 0.27, 0.45, 0.5, 0.62, 0.73 against 0.42 / 0.65
+    np.testing.assert_array_equal(
+        grid.states(0.42, 0.65), [[FREE, UNKNOWN, UNKNOWN, UNKNOWN, OCCUPIED]]
+    )
+
+
 # ----------------------------------------------------------------------------- ray casting
 
 
