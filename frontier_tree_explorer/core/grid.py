@@ -427,9 +427,8 @@ def visible_unknown(
     return int(np.count_nonzero(marked))
 
 
-def _probability(log_odds: np.floating) -> float:
-    """``P(O)`` of one log-odds value, computed as ``LocalGrid.occupancy_probability`` does."""
-    return float(1.0 / (1.0 + np.exp(-np.float64(log_odds))))
+# Representable values on each side of a threshold's logit that ``_log_odds_cuts`` scores.
+CUT_WINDOW = 64
 
 
 @functools.lru_cache(maxsize=16)
@@ -439,29 +438,34 @@ def _log_odds_cuts(
     """Return ``(f, o)`` in ``dtype`` with ``P(l) < free_probability`` iff ``l < f`` and
     ``P(l) > occupied_probability`` iff ``l > o``, for every log-odds ``l`` of that dtype.
 
-    ``P`` is non-decreasing in ``l``, so each threshold cuts the dtype's values in two: ``f`` is
-    the smallest value whose ``P`` reaches ``free_probability``, ``o`` the largest whose ``P``
-    stays at or below ``occupied_probability``, found by stepping from the logit to the
-    neighbouring representable values (a step or two). Written here because no library gives
-    the exact cut of a rounded sigmoid.
+    ``P`` (``LocalGrid.occupancy_probability``) is non-decreasing in ``l``, so each threshold
+    cuts the dtype's values in two: ``f`` is the smallest value whose ``P`` reaches
+    ``free_probability``, ``o`` the largest whose ``P`` stays at or below
+    ``occupied_probability``. Both are found among the ``CUT_WINDOW`` representable values on
+    each side of the logit, scored by ``occupancy_probability`` itself (the same numpy path as a
+    grid's cells); the window moves on if the cut lies outside it. Written here because no
+    library gives the exact cut of a rounded sigmoid.
     """
     kind = np.dtype(dtype).type
-    down, up = kind(-np.inf), kind(np.inf)
 
-    def cut(probability: float, below: bool) -> np.floating:
-        # below: the smallest l with P(l) >= p; else the largest l with P(l) <= p
-        t = kind(math.log(probability / (1.0 - probability)))
-        if below:
-            while _probability(np.nextafter(t, down)) >= probability:
-                t = np.nextafter(t, down)
-            while _probability(t) < probability:
-                t = np.nextafter(t, up)
-        else:
-            while _probability(np.nextafter(t, up)) <= probability:
-                t = np.nextafter(t, up)
-            while _probability(t) > probability:
-                t = np.nextafter(t, down)
-        return t
+    def neighbours(centre: np.floating) -> NDArray[np.floating]:
+        below = [centre]
+        above = [centre]
+        for _ in range(CUT_WINDOW):
+            below.append(np.nextafter(below[-1], kind(-np.inf)))
+            above.append(np.nextafter(above[-1], kind(np.inf)))
+        return np.array(below[:0:-1] + above, dtype=kind)
+
+    def cut(probability: float, smallest_reaching: bool) -> np.floating:
+        centre = kind(math.log(probability / (1.0 - probability)))
+        while True:
+            values = neighbours(centre)
+            p = LocalGrid(values.reshape(1, -1), 1.0, np.zeros(2)).occupancy_probability()[0]
+            side = p >= probability if smallest_reaching else p > probability
+            k = int(np.argmax(side)) if side.any() else len(values)  # first value past the cut
+            if 0 < k < len(values):
+                return values[k] if smallest_reaching else values[k - 1]
+            centre = values[-1] if k == len(values) else values[0]
 
     return cut(free_probability, True), cut(occupied_probability, False)
 
