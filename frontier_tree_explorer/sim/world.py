@@ -5,8 +5,9 @@ odometry pose, which starts at ``[0, 0, 0]`` as a real driver's ``odom`` frame d
 frame's pose in the world is therefore ``start_pose``, exactly, at time 0).
 
 - ``step(v, w)`` advances one ``config.sim.dt``: speed and acceleration limits of
-  ``config.robot``, exact unicycle arcs, collision of the robot disc with walls looked up in the
-  ground truth's distance transform (a move into collision is not taken and zeroes the velocity).
+  ``config.robot``, exact unicycle arcs, collision of the robot disc with the walls' cells (the
+  distance to the nearest wall cell's square, found through the ground truth's distance
+  transform; a move into collision is not taken and zeroes the velocity).
 - Odometry integrates the executed motion with zero-mean noise whose variance grows linearly
   with the distance travelled and the angle turned (``config.odometry_noise``):
   ``var(translation) = k_t^2 d``, ``var(heading) = k_rm^2 d + k_rr^2 |dtheta|`` per step.
@@ -26,6 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.errors import ConfigError, PlanningError
@@ -71,6 +73,9 @@ class Simulator:
         self._ox0, self._oy0 = float(gt.origin[0]), float(gt.origin[1])
         self._rows, self._cols = gt.shape
         self._radius = float(config.robot.radius)
+        # nearer to a wall than this [m], a wall distance is measured to the walls' squares
+        self._near_wall = self._radius + 2.0 * self._res
+        self._nearest_wall = _nearest_wall_cells(gt.occupied)
         self._rng_odom = np.random.default_rng([self.seed, 1])
         self._rng_scan = np.random.default_rng([self.seed, 2])
         self._noise = np.zeros(0)
@@ -110,13 +115,35 @@ class Simulator:
         return compose(self.start_pose, odom_pose)
 
     def _wall_distance(self, x: float, y: float) -> float:
-        """Distance [m] from ``(x, y)`` to the nearest wall surface (approx.; <= 0 on a wall)."""
-        c = math.floor((x - self._ox0) / self._res)
-        r = math.floor((y - self._oy0) / self._res)
-        if r < 0 or c < 0 or r >= self._rows or c >= self._cols:
+        """Distance [m] from ``(x, y)`` to the nearest wall cell's square (0 inside a wall).
+
+        Near walls (``_near_wall``) it is the distance to the squares of the wall cells nearest
+        to the 3 x 3 cells around ``(x, y)`` (``_nearest_wall_cells``): a function of the point,
+        not of its cell. The cell's own distance transform value, less half a cell, was up to
+        3.5 cm off, and a step from one cell into the next could seem to approach a wall while
+        moving away from it: on nav2_depot a robot 2.5 cm from touching was refused every move
+        out of a narrow gap and gave up 30 targets from there. Further away the cell's value,
+        less half a cell, is close enough (no collision is decided there).
+        """
+        res, cols = self._res, self._cols
+        c = math.floor((x - self._ox0) / res)
+        r = math.floor((y - self._oy0) / res)
+        if r < 0 or c < 0 or r >= self._rows or c >= cols:
             return -1.0
-        # the distance transform holds centre-to-centre distances: half a cell to the wall's face
-        return float(self._clear_flat[r * self._cols + c]) - 0.5 * self._res
+        approx = float(self._clear_flat[r * cols + c]) - 0.5 * res
+        if approx > self._near_wall or self._nearest_wall is None:
+            return approx
+        wall_rows, wall_cols = self._nearest_wall
+        best = math.inf
+        for rr in range(max(r - 1, 0), min(r + 2, self._rows)):
+            for cc in range(max(c - 1, 0), min(c + 2, cols)):
+                k = rr * cols + cc
+                x0 = self._ox0 + int(wall_cols[k]) * res
+                y0 = self._oy0 + int(wall_rows[k]) * res
+                dx = max(x0 - x, x - (x0 + res), 0.0)
+                dy = max(y0 - y, y - (y0 + res), 0.0)
+                best = min(best, math.hypot(dx, dy))
+        return best
 
     def _normal(self) -> float:
         if self._noise_i >= self._noise.size:
@@ -379,6 +406,15 @@ class Simulator:
             t = t + np.maximum(self._clear_flat[flat] - safe, dda + eps)
         out[out > max_range] = np.inf
         return out
+
+
+def _nearest_wall_cells(occupied: NDArray[np.bool_]) -> tuple[NDArray[np.intp], ...] | None:
+    """The ``[row, col]`` of the wall cell nearest each cell, as two flat arrays (scipy's
+    feature transform), or None on a map without walls."""
+    if not occupied.any():
+        return None
+    _, indices = ndimage.distance_transform_edt(~occupied, return_indices=True)
+    return indices[0].ravel(), indices[1].ravel()
 
 
 def _wrap(angle: float) -> float:

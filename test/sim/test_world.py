@@ -130,6 +130,49 @@ def test_collision_stops_robot_at_wall() -> None:
     assert sim.true_pose[0] < x
 
 
+def room_with_pillar():
+    """A 4 m x 4 m room with a one-cell pillar at x in [0.5, 0.55], y in [0.5, 0.55]."""
+    gt = room(4.0, 4.0)
+    occupied = gt.occupied.copy()
+    r, c = gt.world_to_cell(np.array([[0.52, 0.52]]))[0]
+    occupied[r, c] = True
+    return from_image_state(
+        np.where(occupied, IMAGE_OCCUPIED, IMAGE_FREE).astype(np.int8), RES, (-2.2, -2.2, 0.0)
+    )
+
+
+def distance_to_wall_squares(gt, x: float, y: float) -> float:
+    """Brute force: the distance from (x, y) to the nearest occupied cell's square."""
+    rows, cols = np.nonzero(gt.occupied)
+    x0, y0 = gt.origin[0] + cols * RES, gt.origin[1] + rows * RES
+    dx = np.maximum.reduce([x0 - x, x - (x0 + RES), np.zeros_like(x0)])
+    dy = np.maximum.reduce([y0 - y, y - (y0 + RES), np.zeros_like(y0)])
+    return float(np.min(np.hypot(dx, dy)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-0.05, 1.1), st.floats(-0.05, 1.1))
+def test_wall_distance_near_walls_is_the_distance_to_the_wall_squares(x, y) -> None:
+    gt = room_with_pillar()
+    sim = Simulator(gt, config(), [-1.0, -1.0, 0.0])
+    exact = distance_to_wall_squares(gt, x, y)
+    if exact < sim._radius + RES:  # where collisions are decided
+        assert sim._wall_distance(x, y) == pytest.approx(exact, abs=1e-9)
+
+
+def test_a_move_clear_of_the_walls_is_not_refused() -> None:
+    # 0.278 m from the pillar, driving off at an angle that keeps it clear (0.286 m after 3 cm):
+    # by the cells' own distance values, less half a cell, the third centimetre entered a cell
+    # that looked 0.27 m or nearer and the move was refused
+    gt = room_with_pillar()
+    start = [0.7168, 0.772, 2.27]
+    assert distance_to_wall_squares(gt, *start[:2]) == pytest.approx(0.2777, abs=1e-4)
+    sim = Simulator(gt, config(), start)
+    hits = [sim.step(0.2, 0.0) for _ in range(20)]
+    assert not any(hits)
+    assert distance_to_wall_squares(gt, *sim.true_pose[:2]) > 0.28
+
+
 def test_speed_and_acceleration_limits() -> None:
     cfg = config()
     r, dt = cfg.robot, cfg.sim.dt
