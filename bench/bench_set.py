@@ -28,6 +28,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # run from a source checkout
 
 from frontier_tree_explorer.tools import bench_cli  # noqa: E402
+from frontier_tree_explorer.tools.interrupts import EXIT_INTERRUPTED, EXIT_TERMINATED  # noqa: E402
 
 MAPS_DIR = HERE.parent.parent / 'shared' / 'data' / 'maps'
 BUNDLED = ('hall', 'office', 'small_room')
@@ -124,11 +125,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.summary_only or (done and not args.rerun):
             continue
         print(f'== {label}', flush=True)
-        bench_cli.main([
+        code = bench_cli.main([
             '--map', map_arg, '--starts', args.starts, '--strategies', args.strategies,
             '--jobs', str(args.jobs), '--coverage-every', '0', '--no-progress',
             '--out', str(args.out / label),
         ])
+        if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):  # stopped by Ctrl-C or SIGTERM: all of it
+            print(f'bench_set: stopped at {label}; the maps before it keep their results '
+                  '(run again to resume)', file=sys.stderr)
+            return code
     table, ok = summarize(args.out, labels)
     print(table)
     print(f'targets on the {scope} (completed, coverage >= {COVERAGE_TARGET}, BFS one map): '

@@ -71,3 +71,17 @@ def test_without_the_benchmark_set_it_says_it_sums_up_the_bundled_maps_only(
     out, err = capsys.readouterr()
     assert 'no benchmark set' in err
     assert 'targets on the bundled maps only' in out
+
+
+def test_a_stopped_map_stops_the_set(tmp_path: Path, monkeypatch, capsys) -> None:
+    # SIGTERM or Ctrl-C stops the map's bench (exit 143 / 130); the set used to go on to the next
+    calls = []
+
+    def stopped_bench(argv: list[str]) -> int:
+        calls.append(argv[argv.index('--map') + 1])
+        return 143
+
+    monkeypatch.setattr(bench_set.bench_cli, 'main', stopped_bench)
+    assert bench_set.main(['--maps', 'hall,office', '--out', str(tmp_path)]) == 143
+    assert calls == ['hall']
+    assert 'stopped at hall' in capsys.readouterr().err
