@@ -47,6 +47,7 @@ import numpy as np
 from frontier_tree_explorer.core import processes
 from frontier_tree_explorer.core.config import STRATEGIES, ExplorerConfig
 from frontier_tree_explorer.tools.interrupts import (
+    EXIT_TERMINATED,
     Terminated,
     raise_on_sigterm,
     stop_on_sigterm,
@@ -167,7 +168,12 @@ def _init_worker(gt: Any, log_level: int) -> None:
 
 
 def _run_in_worker(job: Job) -> Outcome:
-    return run_job(_WORKER_MAP, job)
+    try:
+        return run_job(_WORKER_MAP, job)
+    except Terminated:
+        # the run's processes were stopped on the way out; a worker that raised would go on:
+        # the pool sends the exception back and hands the worker the next queued run
+        os._exit(EXIT_TERMINATED)
 
 
 def _stop_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:

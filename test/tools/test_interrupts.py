@@ -174,9 +174,10 @@ def test_ctrl_c_to_the_simulator_stops_it_without_a_traceback(tag, tmp_path) -> 
 def test_a_signal_to_the_bench_alone_stops_its_workers_at_once(tag, tmp_path, sig, code,
                                                               word) -> None:
     # a signal to the bench's process only: its workers, which did not get it, stop too
-    # instead of finishing their runs (the hall: half a minute each)
+    # instead of finishing their runs (the hall: half a minute each) or taking the runs queued
+    # behind them (four runs on two workers: a worker that survived its SIGTERM took the next)
     proc = _start(tag, 'frontier_tree_explorer.tools.bench_cli', '--map', 'hall',
-                  '--starts', '0-1', '--strategies', 'bfs', '--jobs', '2', '--no-progress',
+                  '--starts', '0-3', '--strategies', 'bfs', '--jobs', '2', '--no-progress',
                   '--out', str(tmp_path))
     _wait_for_children(proc, tag, 3)  # the resource tracker and two workers
     time.sleep(3.0)  # the workers into their runs
