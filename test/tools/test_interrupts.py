@@ -108,7 +108,14 @@ def _start(tag: str, module: str, *args: str, pgroup: bool = False) -> subproces
     return subprocess.Popen(
         [sys.executable, '-m', module, *args], env=env, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True, start_new_session=pgroup,
+        preexec_fn=_default_sigint,
     )
+
+
+def _default_sigint() -> None:
+    """In the child, before its exec: Ctrl-C's default action. A shell's background job
+    (``make test &``) inherits SIGINT ignored, and Python started so never raises on Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _wait_for_children(proc: subprocess.Popen, tag: str, count: int) -> None:
