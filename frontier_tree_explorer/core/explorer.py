@@ -12,6 +12,11 @@ marks children that now lie in known space as explored (eq. 5); (5) chooses the 
 the configured strategy (BFS, DFS, or the nearest-frontier baseline) and plans a path to it over
 the local maps along the tree's edges.
 
+A caller that could not drive to a target says so with ``report_unreachable``; a target blocked
+twice is given up. When the approaches keep being blocked with the robot on one spot
+(``STUCK_BLOCKS``), the explorer stops with the reason ``stuck`` and ``complete`` false rather
+than give up every target in turn and call that complete.
+
 Frames: every visited node has its own frame, the robot's pose when it first arrived there. The
 explorer keeps the robot's pose in the current node's frame (``robot_in_node``), moved by the
 odometry between steps. Poses of nodes in the root's frame are composed from the actual edges
@@ -99,6 +104,12 @@ SWEEP_REACH = 1.5
 # This many targets in a row without a path in one decision means the robot's own spot is
 # hemmed in, not that the targets are unreachable (``_decide``).
 STUCK_FAILURES = 3
+# The robot is stuck when this many approaches in a row were blocked with the robot never more
+# than STUCK_RADIUS [m] from where the first of them began (``_MotionWatch``): it cannot move,
+# and giving up every target in turn would end in a "complete" that is not one (nav2_depot
+# start 6 before the simulator's collision fix: 30 targets given up from one spot, coverage 0.77).
+STUCK_BLOCKS = 3
+STUCK_RADIUS = 0.1
 # Localization needs at least this share of the scan's points on cells the map knows.
 MIN_KNOWN_SHARE = 0.3
 # A direction whose normal information is below this share of the largest is not pinned down
@@ -145,7 +156,7 @@ class Decision:
 
     complete: bool
     target_node: int | None
-    reason: str  # the strategy's reason, 'complete', 'max_steps', ...
+    reason: str  # the strategy's reason, 'complete', 'max_steps', 'stuck', ...
     path: NDArray[np.float64]  # (K, 2) waypoints in the odometry frame [m]
     goal_pose: NDArray[np.float64] | None  # (3,) target pose in the odometry frame
     path_length_m: float  # A* length of the planned path [m]
@@ -153,6 +164,24 @@ class Decision:
     new_nodes: list[int]
     loop_closure: LoopClosure | None
     decision_time_ms: float
+
+
+@dataclasses.dataclass
+class _MotionWatch:
+    """Counts the blocked approaches in a row that left the robot where the first one began."""
+
+    blocks: int = 0
+    anchor: NDArray[np.float64] | None = None  # (2,) odometry position where they began [m]
+
+    def update(self, odom_pose: NDArray[np.float64], blocked: bool) -> bool:
+        """Register an arrival after an approach (``blocked``: it was); True when stuck."""
+        here = np.asarray(odom_pose, dtype=float)[:2].copy()
+        moved = self.anchor is None or math.dist(here, self.anchor) > STUCK_RADIUS
+        if not blocked or moved:
+            self.blocks, self.anchor = 0, here
+        else:
+            self.blocks += 1
+        return self.blocks >= STUCK_BLOCKS
 
 
 @dataclasses.dataclass
@@ -209,6 +238,8 @@ class Explorer:
         self._plan_points: NDArray[np.float64] | None = None  # (K, 2), current node frame
         self._blocked = False
         self._blocked_attempts: dict[int, int] = {}
+        self._motion = _MotionWatch()
+        self._last_blocked = False  # report_unreachable since the last step (every strategy)
         # scan points next to the robot when it bumped: (node, (K, 2) points in its frame)
         self._bumps: list[tuple[int, NDArray[np.float64]]] = []
         self._sweeps = 0
@@ -265,6 +296,14 @@ class Explorer:
                 self._refine()
                 self.close()
             return self._finish('max_steps', t0, complete=False, obs=obs)
+        blocked, self._last_blocked = self._last_blocked, False
+        if self._motion.update(obs.odom_pose, blocked):
+            LOG.error('stopping: the robot is stuck (%d approaches in a row blocked within '
+                      '%.2f m of one spot)', self._motion.blocks, STUCK_RADIUS)
+            if self._nearest is None:
+                self._refine()
+                self.close()
+            return self._finish('stuck', t0, complete=False, obs=obs)
         if self._nearest is not None:
             decision = self._nearest.step(obs, t0)
             self.local_maps_per_step.append(1)
@@ -354,6 +393,7 @@ class Explorer:
 
     def report_unreachable(self) -> None:
         """Tell the explorer the robot could not reach the last target (blocked on approach)."""
+        self._last_blocked = True
         if self._nearest is not None:
             self._nearest.report_unreachable()
             self.unreachable_targets = self._nearest.unreachable

@@ -16,7 +16,7 @@ Outputs:
   - ``state``: ``waiting`` (for sensors) | ``paused`` | ``arriving`` (stopping to observe) |
     ``moving`` | ``blocked`` (collision guard) | ``waiting_goal`` (``node.goals_only``) |
     ``complete`` | ``finished`` (stopped without completing, e.g. ``explore.max_steps``) |
-    ``error``;
+    ``stuck`` (stopped: approach after approach blocked with the robot on one spot) | ``error``;
   - ``complete`` (bool): exploration is complete (nothing left to visit);
   - ``nodes``, ``active_nodes`` (visited), ``unexplored_nodes``, ``accidental_loop_closings``,
     ``induced_loop_closings``, ``local_maps``, ``unreachable_targets``, ``steps``,
@@ -90,6 +90,8 @@ SETTLE_TIME = 0.3  # at arrival: stopped this long, and scans newer than the sto
 STOPPED_SPEED = 0.02  # [m/s]; below this (and STOPPED_TURN_RATE) the robot counts as stopped
 STOPPED_TURN_RATE = 0.05  # [rad/s]
 BLOCKED_WAIT = 1.0  # the collision guard waits this long before trying again [s]
+# the states in which the exploration has ended: the robot holds still, ``start`` is refused
+ENDED_STATES = ('complete', 'finished', 'stuck', 'error')
 MAX_BLOCKED_RETRIES = 3  # then the target is reported unreachable
 STUCK_TIMEOUT = 20.0  # no 5 cm of progress along the path for this long: unreachable [s]
 # a leg ended by the guard (or no progress) this close to the goal counts as an arrival: the
@@ -117,6 +119,13 @@ def coverage_estimate(grid: LocalGrid | None, config: ExplorerConfig) -> dict[st
         'known_free_area_m2': float(free.sum()) * grid.resolution**2,
         'known_fraction': float(known.sum()) / float(known.size),
     }
+
+
+def _final_state(decision: Decision) -> str:
+    """The status ``state`` of a decision that ends the exploration."""
+    if decision.complete:
+        return 'complete'
+    return 'stuck' if decision.reason == 'stuck' else 'finished'
 
 
 def obstacle_on_path(
@@ -320,7 +329,7 @@ class ExplorerNode(Node):
         dt = min(dt, 4 * CONTROL_PERIOD)
         fresh = self._fresh_scanners(now)
         odom_ok = self._odom_fresh(now)
-        if self.state in ('complete', 'finished', 'error'):
+        if self.state in ENDED_STATES:
             self._hold_zero(now)
             return
         if self.paused:
@@ -416,8 +425,9 @@ class ExplorerNode(Node):
         )
         if decision.complete or decision.target_node is None:
             self.stop_robot()
-            self._set_state('complete' if decision.complete else 'finished')
-            self.get_logger().info(
+            self._set_state(_final_state(decision))
+            log = self.get_logger().error if decision.reason == 'stuck' else self.get_logger().info
+            log(
                 f'exploration {"complete" if decision.complete else "stopped"}: '
                 f'{decision.reason}; {self._progress_text()}'
             )
@@ -648,7 +658,7 @@ class ExplorerNode(Node):
     # ------------------------------------------------------------------ services
 
     def _srv_start(self, request, response):
-        if self.state in ('complete', 'finished', 'error'):
+        if self.state in ENDED_STATES:
             response.success = False
             response.message = f'exploration is {self.state}'
             return response
@@ -663,7 +673,7 @@ class ExplorerNode(Node):
 
     def _srv_stop(self, request, response):
         self.paused = True
-        if self.state not in ('complete', 'finished', 'error', 'paused'):
+        if self.state not in (*ENDED_STATES, 'paused'):
             self._resume_state = self.state
             self.stop_robot()
             self._set_state('paused')

@@ -74,6 +74,8 @@ class RunResult:
     scan_truth: dict[int, NDArray[np.float64]] = dataclasses.field(default_factory=dict)
     # the robot's position as the explorer estimated it after each step, against the truth [m]
     online_pose_errors: list[float] = dataclasses.field(default_factory=list)
+    # the last decision's reason: 'complete', or why the run stopped ('stuck', 'max_steps')
+    stop_reason: str = ''
 
     @functools.cached_property
     def true_pose_coverage(self) -> float:
@@ -232,6 +234,7 @@ def _explore(
         summary, explorer, np.array(true_path), curve, start, node_truth, scoring,
         ground_truth=gt, config=config, mappable=reachable,
         scan_truth=node_truth | keyframe_truth, online_pose_errors=online_errors,
+        stop_reason=decision.reason,
     )
 
 

@@ -18,7 +18,8 @@ whitened residual of an odometry edge in the refined map (``Explorer.largest_edg
 large where the map and the odometry disagree (a diagnostic: it does not tell a wrong map,
 docs/RESULTS.md, fifteenth session); ``online_pose_error_m_median`` and ``_max`` are how far the
 robot's position as the explorer estimated it after each step (what it plans and localizes
-with, before the final refinement) lay from the truth (``RunResult.online_pose_errors``). Writes
+with, before the final refinement) lay from the truth (``RunResult.online_pose_errors``);
+``stop_reason`` is the last decision's reason (``complete``, or ``stuck``, ``max_steps``). Writes
 ``OUT/table.md``, ``OUT/results.json`` (every summary, its coverage curve, or its error) and
 ``OUT/coverage_vs_distance.png`` (coverage against distance travelled: the mean over the starts
 of each strategy, each run's curve held at its last value once it has stopped). Exit code 0;
@@ -141,6 +142,7 @@ def run_job(gt: Any, job: Job) -> Outcome:
             'edge_residual_max_sigmas': float(result.explorer.largest_edge_residual),
             'online_pose_error_m_median': float(np.median(result.online_pose_errors)),
             'online_pose_error_m_max': float(np.max(result.online_pose_errors)),
+            'stop_reason': result.stop_reason,
         }
         curve = [[float(d), float(c)] for d, c in result.coverage_curve]
     except Exception as exc:  # recorded as a failed run; the bench goes on

@@ -230,7 +230,7 @@ def run_demo(args: argparse.Namespace) -> int:
             state = (watcher.status or {}).get('state')
             if state == 'complete':
                 break
-            if state in ('finished', 'error'):
+            if state in ('finished', 'stuck', 'error'):
                 summary['failure'] = f'explorer stopped in state {state!r}'
                 break
             for name, proc in (('fake_robot', robot), ('explorer', explorer)):

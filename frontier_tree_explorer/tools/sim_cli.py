@@ -184,10 +184,12 @@ def summary_dict(summary: dict[str, Any]) -> dict[str, Any]:
     return {k: _plain(summary[k]) for k in SUMMARY_KEYS}
 
 
-def summary_line(summary: dict[str, Any], label: str = '') -> str:
-    """Return the one-line human summary of a run."""
+def summary_line(summary: dict[str, Any], label: str = '', stop_reason: str = '') -> str:
+    """Return the one-line human summary of a run (``stop_reason`` shown when incomplete)."""
     s = summary
     state = 'completed' if s['completed'] else 'INCOMPLETE'
+    if not s['completed'] and stop_reason:
+        state += f' ({stop_reason})'
     head = f'{label}: ' if label else ''
     return (
         f"{head}{s['strategy']} {state}: travel {s['travel_distance_m']:.1f} m "
@@ -334,7 +336,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             _fail(f'the exploration failed: {type(exc).__name__}: {exc}')
             return EXIT_RUN_FAILED
     if not args.quiet:
-        print(f'{summary_line(summary, label)} -> {out_dir}')
+        print(f'{summary_line(summary, label, result.stop_reason)} -> {out_dir}')
     return EXIT_OK
 
 

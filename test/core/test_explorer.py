@@ -382,3 +382,49 @@ def test_targets_are_ranked_by_the_distance_on_the_robots_map(map_distances: boo
         assert straight <= distances[child] < straight + 1.0
     else:
         assert distances[child] == pytest.approx(100.0)
+
+
+def _room_with_three_openings() -> Observation:
+    """The room open to the east, west and north (2 m gaps), with free beams out through each."""
+    cloud = _room_cloud()
+    shut = ~((np.abs(cloud[:, 0]) > 2.9) & (np.abs(cloud[:, 1]) < 1.0))
+    shut &= ~((cloud[:, 1] > 1.9) & (np.abs(cloud[:, 0]) < 1.0))
+    angles = np.concatenate([base + np.linspace(-0.4, 0.4, 40) for base in (0, np.pi / 2, np.pi)])
+    ends = 8.0 * np.column_stack([np.cos(angles), np.sin(angles)])
+    return Observation(cloud[shut], ends, np.zeros(3))
+
+
+@pytest.mark.parametrize('strategy', ['bfs', 'dfs', 'nearest'])
+def test_approaches_blocked_on_one_spot_stop_the_run_as_stuck(strategy: str) -> None:
+    """Every approach blocked where it began: 'stuck', not targets given up and 'complete'."""
+    from frontier_tree_explorer.core.explorer import STUCK_BLOCKS
+
+    explorer = Explorer(ExplorerConfig().replace(explore__strategy=strategy))
+    obs = _room_with_three_openings()
+    decisions = [explorer.step(obs)]
+    while decisions[-1].target_node is not None and len(decisions) <= STUCK_BLOCKS:
+        explorer.report_unreachable()
+        decisions.append(explorer.step(obs))
+    assert [d.target_node is None for d in decisions] == [False] * STUCK_BLOCKS + [True]
+    last = decisions[-1]
+    assert last.reason == 'stuck' and not last.complete and not explorer.complete
+    assert last.path.shape == (0, 2)
+
+
+def test_a_robot_that_moves_between_blocked_approaches_is_not_stuck() -> None:
+    from frontier_tree_explorer.core.explorer import STUCK_BLOCKS, STUCK_RADIUS, _MotionWatch
+
+    watch = _MotionWatch()
+    assert not watch.update(np.zeros(3), blocked=False)
+    # blocked again and again, each time a little farther on than STUCK_RADIUS: progress
+    for k in range(1, 3 * STUCK_BLOCKS):
+        assert not watch.update(np.array([1.5 * STUCK_RADIUS * k, 0.0, 0.0]), blocked=True)
+    # blocked on one spot (turning does not count as moving): stuck at the STUCK_BLOCKS-th
+    spot = np.array([5.0, 0.0, 0.0])
+    assert not watch.update(spot, blocked=True)  # it got here: the run of blocks starts here
+    flags = [watch.update(spot + [0.5 * STUCK_RADIUS, 0.0, k], blocked=True)
+             for k in range(STUCK_BLOCKS)]
+    assert flags == [False] * (STUCK_BLOCKS - 1) + [True]
+    # an approach that was not blocked starts the count again
+    assert not watch.update(spot, blocked=False)
+    assert not watch.update(spot, blocked=True)

@@ -331,3 +331,45 @@ def test_a_node_that_never_stepped_saves_nothing_on_exit(ctx, tmp_path):
         assert not out.exists()
     finally:
         node.destroy_node()
+
+
+class StuckExplorer(StandInExplorer):
+    """The facade of an explorer whose robot could not move: its first answer is 'stuck'."""
+
+    def step(self, obs):
+        self.steps += 1
+        return Decision(
+            complete=False, target_node=None, reason='stuck', path=np.zeros((0, 2)),
+            goal_pose=None, path_length_m=0.0, current_node=0, new_nodes=[], loop_closure=None,
+            decision_time_ms=0.1,
+        )
+
+
+def test_a_stuck_explorer_stops_the_robot_says_so_and_saves_the_map(ctx, tmp_path):
+    import json
+
+    from std_srvs.srv import Trigger
+
+    out = tmp_path / 'stuck'
+    node = ExplorerNode(
+        context=ctx, explorer_factory=StuckExplorer,
+        parameter_overrides=[Parameter('node.output_dir', value=str(out))],
+    )
+    robot = Robot(ctx, Twist)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(robot.node)
+    try:
+        assert _spin_until(ex, lambda: node.state == 'stuck')
+        status = json.loads((out / 'status.json').read_text())
+        assert status['state'] == 'stuck' and status['complete'] is False
+        assert status['reason'] == 'stuck'
+        n = len(robot.cmds)
+        assert _spin_until(ex, lambda: len(robot.cmds) >= n + 3)
+        assert robot.cmds and all(_linear(m) == 0.0 for m in robot.cmds)  # it never drove
+        response = node._srv_start(Trigger.Request(), Trigger.Response())
+        assert not response.success and 'stuck' in response.message
+    finally:
+        ex.shutdown()
+        robot.node.destroy_node()
+        node.destroy_node()

@@ -260,3 +260,24 @@ def test_the_fitted_coverage_scores_the_maps_shape_not_where_its_frame_was_put()
     assert off < result.summary['coverage'] - 0.02
     assert moved.fitted_coverage == pytest.approx(result.fitted_coverage, abs=0.002)
     assert result.fitted_coverage >= result.summary['coverage'] - 0.002
+
+
+@pytest.mark.parametrize('strategy', ['bfs', 'nearest'])
+def test_a_robot_that_cannot_move_stops_as_stuck(strategy: str, monkeypatch) -> None:
+    """Every move refused (wheels that do not turn): the run stops 'stuck', not 'complete'.
+
+    Before ``Explorer``'s motion watch the explorer gave up each target in turn and called the
+    run complete at coverage 0.84 / 0.86.
+    """
+    from frontier_tree_explorer.core.explorer import STUCK_BLOCKS
+    from frontier_tree_explorer.sim import world
+
+    monkeypatch.setattr(world.Simulator, '_collides', lambda self, *args: True)
+    gt = load_map('small_room')
+    config = ExplorerConfig().replace(explore__strategy=strategy)
+    result = run_exploration(gt, config, start_poses(gt, 10, config.robot.radius)[0])
+    s = result.summary
+    assert result.stop_reason == 'stuck'
+    assert not s['completed']
+    assert s['decisions'] == STUCK_BLOCKS + 1 and s['travel_distance_m'] == 0.0
+    assert set(s) == set(SUMMARY_KEYS)

@@ -120,7 +120,9 @@ def test_small_bench_writes_table_results_and_curves(tmp_path: Path, capsys) -> 
         # the refined map's largest edge residual, and the robot's error while exploring
         assert list(run['summary']) == [
             *runner.SUMMARY_KEYS, 'coverage_true_poses', 'coverage_fitted',
-            'edge_residual_max_sigmas', 'online_pose_error_m_median', 'online_pose_error_m_max']
+            'edge_residual_max_sigmas', 'online_pose_error_m_median', 'online_pose_error_m_max',
+            'stop_reason']
+        assert run['summary']['stop_reason'] == 'complete'
         median, largest = (run['summary'][f'online_pose_error_m_{k}'] for k in ('median', 'max'))
         assert 0.0 < median <= largest < 0.3  # a small room: a few centimetres
         assert run['summary']['coverage_true_poses'] >= 0.99

@@ -248,3 +248,10 @@ def test_summary_dict_keeps_exactly_the_keys() -> None:
     assert all(type(v) is float for v in out.values())  # numpy scalars made JSON-ready
     with pytest.raises(KeyError, match='coverage'):
         sim_cli.summary_dict({k: 0 for k in runner.SUMMARY_KEYS if k != 'coverage'})
+
+
+def test_summary_line_says_why_an_incomplete_run_stopped() -> None:
+    summary = {k: 0 for k in runner.SUMMARY_KEYS} | {'strategy': 'bfs', 'completed': False}
+    assert ' INCOMPLETE (stuck): ' in sim_cli.summary_line(summary, 'room', 'stuck')
+    done = sim_cli.summary_line(summary | {'completed': True}, 'room', 'complete')
+    assert ' completed: travel' in done
