@@ -15,7 +15,8 @@ the local maps along the tree's edges.
 A caller that could not drive to a target says so with ``report_unreachable``; a target blocked
 twice is given up. When the approaches keep being blocked with the robot on one spot
 (``STUCK_BLOCKS``), the explorer stops with the reason ``stuck`` and ``complete`` false rather
-than give up every target in turn and call that complete.
+than give up every target in turn and call that complete; the next ``step`` (the robot freed)
+goes on with the same tree.
 
 Frames: every visited node has its own frame, the robot's pose when it first arrived there. The
 explorer keeps the robot's pose in the current node's frame (``robot_in_node``), moved by the
@@ -172,6 +173,8 @@ class _MotionWatch:
 
     blocks: int = 0
     anchor: NDArray[np.float64] | None = None  # (2,) odometry position where they began [m]
+    # the targets given up after these approaches (node ids, or the nearest-frontier goals)
+    given_up: list = dataclasses.field(default_factory=list)
 
     def update(self, odom_pose: NDArray[np.float64], blocked: bool) -> bool:
         """Register an arrival after an approach (``blocked``: it was); True when stuck."""
@@ -179,6 +182,7 @@ class _MotionWatch:
         moved = self.anchor is None or math.dist(here, self.anchor) > STUCK_RADIUS
         if not blocked or moved:
             self.blocks, self.anchor = 0, here
+            self.given_up = []
         else:
             self.blocks += 1
         return self.blocks >= STUCK_BLOCKS
@@ -300,9 +304,8 @@ class Explorer:
         if self._motion.update(obs.odom_pose, blocked):
             LOG.error('stopping: the robot is stuck (%d approaches in a row blocked within '
                       '%.2f m of one spot)', self._motion.blocks, STUCK_RADIUS)
-            if self._nearest is None:
-                self._refine()
-                self.close()
+            self._reopen_given_up()
+            self.finish_map()  # the map drawn now is refined; its processes stay for a resume
             return self._finish('stuck', t0, complete=False, obs=obs)
         if self._nearest is not None:
             decision = self._nearest.step(obs, t0)
@@ -395,7 +398,9 @@ class Explorer:
         """Tell the explorer the robot could not reach the last target (blocked on approach)."""
         self._last_blocked = True
         if self._nearest is not None:
-            self._nearest.report_unreachable()
+            goal = self._nearest.report_unreachable()
+            if goal is not None:
+                self._motion.given_up.append(goal)
             self.unreachable_targets = self._nearest.unreachable
             return
         if self._target is not None:
@@ -406,8 +411,24 @@ class Explorer:
             elif self._blocked_attempts[target] > BLOCKED_RETRIES:
                 self.tree.mark_explored(target, 'unreachable')
                 self.unreachable_targets += 1
+                self._motion.given_up.append(target)
                 LOG.info('node %d marked unreachable (blocked on approach)', target)
         self._blocked = True
+
+    def _reopen_given_up(self) -> None:
+        """The targets given up on a stuck robot's approaches were not unreachable: reopen them."""
+        for item in self._motion.given_up:
+            if self._nearest is not None:
+                self._nearest.forgive(item)
+                self.unreachable_targets = self._nearest.unreachable
+            elif self.tree.nodes[item].explored_reason == 'unreachable':  # not known since
+                self.tree.reopen(item)
+                self._blocked_attempts.pop(item, None)
+                self.unreachable_targets -= 1
+        if self._motion.given_up:
+            LOG.info('%d target(s) given up on the approaches from that spot are open again',
+                     len(self._motion.given_up))
+        self._motion.given_up = []
 
     def node_poses(self) -> dict[int, NDArray[np.float64]]:
         """Return the estimated pose (3,) of every node in the root node's frame."""
@@ -2035,10 +2056,19 @@ class _NearestFrontier:
         d = np.hypot(*(reach - centre).T)
         return reach[int(np.argmin(d))]
 
-    def report_unreachable(self) -> None:
-        if self._last_goal is not None:
-            self.blacklist.append(self._last_goal)
-            self.unreachable += 1
+    def report_unreachable(self) -> NDArray[np.float64] | None:
+        """Blacklist the last goal; return it (None: there was none)."""
+        if self._last_goal is None:
+            return None
+        self.blacklist.append(self._last_goal)
+        self.unreachable += 1
+        return self._last_goal
+
+    def forgive(self, goal: NDArray[np.float64]) -> None:
+        """Take ``goal`` (as ``report_unreachable`` returned it) off the blacklist."""
+        kept = [g for g in self.blacklist if g is not goal]
+        self.unreachable -= len(self.blacklist) - len(kept)
+        self.blacklist = kept
 
     def goal_poses(self) -> dict[int, NDArray[np.float64]]:
         return dict(enumerate(self.goals))

@@ -276,6 +276,15 @@ class FrontierTree:
         if reason == 'visited':
             n.visited = True
 
+    def reopen(self, node: int) -> None:
+        """Make a node marked explored as ``unreachable`` a target again (``TreeError`` else)."""
+        n = self.node(node)
+        if n.explored_reason != 'unreachable':
+            msg = f'only a node marked unreachable is reopened: {node} is {n.explored_reason!r}'
+            raise TreeError(msg)
+        n.explored = False
+        n.explored_reason = ''
+
     def mark_induced_attempt(self, node: int) -> None:
         """Count an induced loop closing tried at ``node`` (matched or not; see select_bfs)."""
         self.node(node).induced_attempts += 1

@@ -16,7 +16,8 @@ Outputs:
   - ``state``: ``waiting`` (for sensors) | ``paused`` | ``arriving`` (stopping to observe) |
     ``moving`` | ``blocked`` (collision guard) | ``waiting_goal`` (``node.goals_only``) |
     ``complete`` | ``finished`` (stopped without completing, e.g. ``explore.max_steps``) |
-    ``stuck`` (stopped: approach after approach blocked with the robot on one spot) | ``error``;
+    ``stuck`` (stopped: approach after approach blocked with the robot on one spot; the map is
+    saved, and ``start`` resumes once the robot is freed) | ``error``;
   - ``complete`` (bool): exploration is complete (nothing left to visit);
   - ``nodes``, ``active_nodes`` (visited), ``unexplored_nodes``, ``accidental_loop_closings``,
     ``induced_loop_closings``, ``local_maps``, ``unreachable_targets``, ``steps``,
@@ -90,7 +91,8 @@ SETTLE_TIME = 0.3  # at arrival: stopped this long, and scans newer than the sto
 STOPPED_SPEED = 0.02  # [m/s]; below this (and STOPPED_TURN_RATE) the robot counts as stopped
 STOPPED_TURN_RATE = 0.05  # [rad/s]
 BLOCKED_WAIT = 1.0  # the collision guard waits this long before trying again [s]
-# the states in which the exploration has ended: the robot holds still, ``start`` is refused
+# the states in which the exploration has ended: the robot holds still; ``start`` is refused
+# but for ``stuck``, which it resumes
 ENDED_STATES = ('complete', 'finished', 'stuck', 'error')
 MAX_BLOCKED_RETRIES = 3  # then the target is reported unreachable
 STUCK_TIMEOUT = 20.0  # no 5 cm of progress along the path for this long: unreachable [s]
@@ -658,6 +660,16 @@ class ExplorerNode(Node):
     # ------------------------------------------------------------------ services
 
     def _srv_start(self, request, response):
+        if self.state == 'stuck':
+            # someone freed the robot: observe from where it stands and go on with the same tree
+            self.paused = False
+            self._saved_final = False
+            self._stop_since = None
+            self._set_state('arriving')
+            self.get_logger().info('resuming after stuck: observing from where the robot stands')
+            response.success = True
+            response.message = 'resuming: observing from where the robot stands'
+            return response
         if self.state in ENDED_STATES:
             response.success = False
             response.message = f'exploration is {self.state}'

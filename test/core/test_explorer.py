@@ -409,6 +409,14 @@ def test_approaches_blocked_on_one_spot_stop_the_run_as_stuck(strategy: str) -> 
     last = decisions[-1]
     assert last.reason == 'stuck' and not last.complete and not explorer.complete
     assert last.path.shape == (0, 2)
+    # the targets given up on those approaches were not unreachable: they are targets again
+    assert explorer.stats()['unreachable_targets'] == 0
+    # freed, the robot observes again: the exploration goes on with the same tree
+    resumed = explorer.step(obs)
+    assert resumed.target_node is not None and not resumed.complete
+    if strategy != 'nearest':
+        assert resumed.target_node in [d.target_node for d in decisions[:-1]]
+        assert not explorer.tree.nodes[resumed.target_node].explored
 
 
 def test_a_robot_that_moves_between_blocked_approaches_is_not_stuck() -> None:

@@ -82,6 +82,19 @@ def test_mark_explored_rejects_unknown_reason_and_visited_reason_sets_visited() 
     assert t.nodes[4].explored and not t.nodes[4].visited
 
 
+def test_reopen_makes_an_unreachable_node_a_target_again_and_only_that() -> None:
+    t = small_tree()
+    t.mark_explored(4, 'unreachable')
+    t.reopen(4)
+    assert not t.nodes[4].explored and t.nodes[4].explored_reason == ''
+    assert 4 in t.unexplored_nodes()
+    t.mark_explored(5, 'known')
+    with pytest.raises(TreeError, match='only a node marked unreachable'):
+        t.reopen(5)
+    with pytest.raises(TreeError, match='only a node marked unreachable'):
+        t.reopen(2)  # not explored at all
+
+
 @pytest.mark.parametrize(
     'call',
     [

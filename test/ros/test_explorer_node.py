@@ -337,6 +337,8 @@ class StuckExplorer(StandInExplorer):
     """The facade of an explorer whose robot could not move: its first answer is 'stuck'."""
 
     def step(self, obs):
+        if self.steps:
+            return super().step(obs)
         self.steps += 1
         return Decision(
             complete=False, target_node=None, reason='stuck', path=np.zeros((0, 2)),
@@ -345,7 +347,7 @@ class StuckExplorer(StandInExplorer):
         )
 
 
-def test_a_stuck_explorer_stops_the_robot_says_so_and_saves_the_map(ctx, tmp_path):
+def test_a_stuck_explorer_stops_the_robot_saves_the_map_and_start_resumes(ctx, tmp_path):
     import json
 
     from std_srvs.srv import Trigger
@@ -367,8 +369,11 @@ def test_a_stuck_explorer_stops_the_robot_says_so_and_saves_the_map(ctx, tmp_pat
         n = len(robot.cmds)
         assert _spin_until(ex, lambda: len(robot.cmds) >= n + 3)
         assert robot.cmds and all(_linear(m) == 0.0 for m in robot.cmds)  # it never drove
+        # freed, the robot is started again: it observes and drives to the next target
         response = node._srv_start(Trigger.Request(), Trigger.Response())
-        assert not response.success and 'stuck' in response.message
+        assert response.success and 'resuming' in response.message
+        assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
+        assert node.state == 'moving' and node.explorer.steps == 2
     finally:
         ex.shutdown()
         robot.node.destroy_node()

@@ -266,8 +266,8 @@ def test_the_fitted_coverage_scores_the_maps_shape_not_where_its_frame_was_put()
 def test_a_robot_that_cannot_move_stops_as_stuck(strategy: str, monkeypatch) -> None:
     """Every move refused (wheels that do not turn): the run stops 'stuck', not 'complete'.
 
-    Before ``Explorer``'s motion watch the explorer gave up each target in turn and called the
-    run complete at coverage 0.84 / 0.86.
+    Before ``Explorer``'s motion watch the explorer gave up each target in turn (2 / 3) and
+    called the run complete at coverage 0.84 / 0.86.
     """
     from frontier_tree_explorer.core.explorer import STUCK_BLOCKS
     from frontier_tree_explorer.sim import world
@@ -280,4 +280,5 @@ def test_a_robot_that_cannot_move_stops_as_stuck(strategy: str, monkeypatch) -> 
     assert result.stop_reason == 'stuck'
     assert not s['completed']
     assert s['decisions'] == STUCK_BLOCKS + 1 and s['travel_distance_m'] == 0.0
+    assert s['unreachable_targets'] == 0  # the targets given up from that spot are open again
     assert set(s) == set(SUMMARY_KEYS)
