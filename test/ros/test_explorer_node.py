@@ -366,9 +366,10 @@ def test_a_stuck_explorer_stops_the_robot_saves_the_map_and_start_resumes(ctx, t
         status = json.loads((out / 'status.json').read_text())
         assert status['state'] == 'stuck' and status['complete'] is False
         assert status['reason'] == 'stuck'
-        n = len(robot.cmds)
-        assert _spin_until(ex, lambda: len(robot.cmds) >= n + 3)
-        assert robot.cmds and all(_linear(m) == 0.0 for m in robot.cmds)  # it never drove
+        # it never drove: zero velocity only (repeated for ZERO_HOLD after the stop, then quiet)
+        assert _spin_until(ex, lambda: robot.cmds)
+        assert all(_linear(m) == 0.0 for m in robot.cmds)
+        assert not _spin_until(ex, lambda: any(_linear(m) != 0.0 for m in robot.cmds), max_s=1.0)
         # freed, the robot is started again: it observes and drives to the next target
         response = node._srv_start(Trigger.Request(), Trigger.Response())
         assert response.success and 'resuming' in response.message
