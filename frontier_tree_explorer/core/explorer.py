@@ -174,7 +174,7 @@ class _MotionWatch:
     blocks: int = 0
     anchor: NDArray[np.float64] | None = None  # (2,) odometry position where they began [m]
     # the targets given up after these approaches (node ids, or the nearest-frontier goals)
-    given_up: list = dataclasses.field(default_factory=list)
+    given_up: list[int | NDArray[np.float64]] = dataclasses.field(default_factory=list)
 
     def update(self, odom_pose: NDArray[np.float64], blocked: bool) -> bool:
         """Register an arrival after an approach (``blocked``: it was); True when stuck."""

@@ -428,11 +428,16 @@ class ExplorerNode(Node):
         if decision.complete or decision.target_node is None:
             self.stop_robot()
             self._set_state(_final_state(decision))
-            log = self.get_logger().error if decision.reason == 'stuck' else self.get_logger().info
-            log(
-                f'exploration {"complete" if decision.complete else "stopped"}: '
-                f'{decision.reason}; {self._progress_text()}'
-            )
+            if self.state == 'stuck':
+                self.get_logger().error(
+                    'the robot is stuck: approach after approach was blocked with it on one '
+                    f'spot; {self._progress_text()}. Free it and call the start service to go on.'
+                )
+            else:
+                self.get_logger().info(
+                    f'exploration {"complete" if decision.complete else "stopped"}: '
+                    f'{decision.reason}; {self._progress_text()}'
+                )
             self._save_final()
             return
         path = np.asarray(decision.path, dtype=float).reshape(-1, 2)
