@@ -366,6 +366,15 @@ def comparison_line(cmp: dict[str, Any]) -> str:
     )
 
 
+def _run_cell(summary: dict[str, Any], key: str, fmt: str) -> str:
+    """One run's table cell; an incomplete run's says why it stopped (``stop_reason``)."""
+    cell = _cell(key, fmt, summary.get(key, math.nan))
+    reason = summary.get('stop_reason')
+    if key == 'completed' and not summary['completed'] and reason:
+        cell += f' ({reason})'
+    return cell
+
+
 def _cell(key: str, fmt: str, value: Any) -> str:
     if key == 'completed':
         return 'yes' if value else 'no'
@@ -385,7 +394,7 @@ def markdown_table(outcomes: Sequence[Outcome], strategies: Sequence[str]) -> st
             row = [str(o.start_index), strategy]
             if o.ok and o.summary is not None:
                 # a summary from before a column existed shows '-' there
-                row += [_cell(k, fmt, o.summary.get(k, math.nan)) for k, _, fmt in COLUMNS]
+                row += [_run_cell(o.summary, k, fmt) for k, _, fmt in COLUMNS]
             else:
                 row += [f'FAILED: {o.error}'.replace('|', '/')[:120]] + [''] * (len(COLUMNS) - 1)
             lines.append('| ' + ' | '.join(row) + ' |')

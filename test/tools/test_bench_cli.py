@@ -197,3 +197,13 @@ def test_parallel_processes_give_the_same_runs(tmp_path: Path, capsys) -> None:
         assert a['strategy'] == b['strategy']
         for key in ('travel_distance_m', 'nodes', 'coverage'):  # deterministic for a seed
             assert a['summary'][key] == pytest.approx(b['summary'][key])
+
+
+def test_table_says_why_an_incomplete_run_stopped() -> None:
+    stuck = _outcome(1, 'bfs', 3.0)
+    stuck.summary.update(completed=False, stop_reason='stuck')
+    outcomes = [_outcome(0, 'bfs', 10.0), stuck]
+    table = bench_cli.markdown_table(outcomes, ['bfs'])
+    assert '| no (stuck) |' in table
+    assert '| yes |' in table  # a complete run says only that
+    assert bench_cli.strategy_means(outcomes, 'bfs')['completed_count'] == 1
