@@ -4,6 +4,7 @@ A stand-in explorer (same facade) returns a straight 5 m path, so the node's own
 tested: it drives, and zero velocity follows when a scan goes stale.
 """
 
+import contextlib
 import math
 import time
 
@@ -290,12 +291,11 @@ def test_driving_keeps_a_scan_for_the_final_map_every_2_m(setup):
     assert node.status()['keyframes'] == 1
 
 
-def test_stopped_mid_run_the_node_saves_the_map_so_far(ctx, tmp_path):
-    import json
-
-    out = tmp_path / 'run'
+@contextlib.contextmanager
+def _saving_node(ctx, explorer_factory, out):
+    """The node with ``explorer_factory``, saving into ``out``, the stand-in robot, an executor."""
     node = ExplorerNode(
-        context=ctx, explorer_factory=StandInExplorer,
+        context=ctx, explorer_factory=explorer_factory,
         parameter_overrides=[Parameter('node.output_dir', value=str(out))],
     )
     robot = Robot(ctx, Twist)
@@ -303,6 +303,18 @@ def test_stopped_mid_run_the_node_saves_the_map_so_far(ctx, tmp_path):
     ex.add_node(node)
     ex.add_node(robot.node)
     try:
+        yield node, robot, ex
+    finally:
+        ex.shutdown()
+        robot.node.destroy_node()
+        node.destroy_node()
+
+
+def test_stopped_mid_run_the_node_saves_the_map_so_far(ctx, tmp_path):
+    import json
+
+    out = tmp_path / 'run'
+    with _saving_node(ctx, StandInExplorer, out) as (node, _, ex):
         assert _spin_until(ex, lambda: node.state == 'moving')
         node.shutdown_stop()  # what spin_node does on SIGINT / SIGTERM
         assert {'map.yaml', 'map.pgm', 'tree.json', 'map.png', 'status.json'} <= {
@@ -314,10 +326,6 @@ def test_stopped_mid_run_the_node_saves_the_map_so_far(ctx, tmp_path):
         assert node.explorer.closed  # its processes stopped after the save
         node.shutdown_stop()  # saved once
         assert node.explorer.finished == 1
-    finally:
-        ex.shutdown()
-        robot.node.destroy_node()
-        node.destroy_node()
 
 
 def test_a_node_that_never_stepped_saves_nothing_on_exit(ctx, tmp_path):
@@ -353,15 +361,7 @@ def test_a_stuck_explorer_stops_the_robot_saves_the_map_and_start_resumes(ctx, t
     from std_srvs.srv import Trigger
 
     out = tmp_path / 'stuck'
-    node = ExplorerNode(
-        context=ctx, explorer_factory=StuckExplorer,
-        parameter_overrides=[Parameter('node.output_dir', value=str(out))],
-    )
-    robot = Robot(ctx, Twist)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    ex.add_node(robot.node)
-    try:
+    with _saving_node(ctx, StuckExplorer, out) as (node, robot, ex):
         assert _spin_until(ex, lambda: node.state == 'stuck')
         status = json.loads((out / 'status.json').read_text())
         assert status['state'] == 'stuck' and status['complete'] is False
@@ -375,7 +375,3 @@ def test_a_stuck_explorer_stops_the_robot_saves_the_map_and_start_resumes(ctx, t
         assert response.success and 'resuming' in response.message
         assert _spin_until(ex, lambda: any(_linear(m) > 0.0 for m in robot.cmds))
         assert node.state == 'moving' and node.explorer.steps == 2
-    finally:
-        ex.shutdown()
-        robot.node.destroy_node()
-        node.destroy_node()
