@@ -224,13 +224,16 @@ def run_demo(args: argparse.Namespace) -> int:
             explorer_cmd, env=env, stdout=logs[1], stderr=subprocess.STDOUT
         )
         watcher = _Watcher(domain)
+        # the node's states in which the exploration has ended (imported while the nodes start)
+        from frontier_tree_explorer.ros.explorer_node import ENDED_STATES
+
         deadline = wall0 + args.timeout
         while time.monotonic() < deadline:
             watcher.spin(0.5)
             state = (watcher.status or {}).get('state')
             if state == 'complete':
                 break
-            if state in ('finished', 'stuck', 'error'):
+            if state in ENDED_STATES:  # ended, but not complete
                 summary['failure'] = f'explorer stopped in state {state!r}'
                 break
             for name, proc in (('fake_robot', robot), ('explorer', explorer)):
