@@ -1,6 +1,7 @@
 """Run ``frontier-tree-bench`` on every map of the benchmark set and sum up issue 3's targets.
 
     python bench/bench_set.py [--starts 0-9] [--strategies bfs,dfs] [--jobs 2] [--out DIR]
+                              [--params FILE]
 
 The maps are the benchmark set of ``../shared/data/maps/BENCHMARK.md`` (its table's first
 column) and the bundled maps (``hall``, ``office``, ``small_room``); ``--maps`` picks others.
@@ -106,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--strategies', default='bfs,dfs', help='strategies (bfs,dfs)')
     parser.add_argument('--jobs', type=int, default=2, help='parallel processes (2)')
     parser.add_argument('--out', type=Path, default=Path('out/bench_set'), help='output directory')
+    parser.add_argument('--params', type=Path,
+                        help="parameters for every run (the node's YAML, as frontier-tree-bench)")
     parser.add_argument('--rerun', action='store_true', help='run maps that have results too')
     parser.add_argument('--summary-only', action='store_true', help='run nothing, sum up')
     args = parser.parse_args(argv)
@@ -129,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             '--map', map_arg, '--starts', args.starts, '--strategies', args.strategies,
             '--jobs', str(args.jobs), '--coverage-every', '0', '--no-progress',
             '--out', str(args.out / label),
+            *(['--params', str(args.params)] if args.params else []),
         ])
         if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):  # stopped by Ctrl-C or SIGTERM: all of it
             print(f'bench_set: stopped at {label}; the maps before it keep their results '

@@ -85,3 +85,19 @@ def test_a_stopped_map_stops_the_set(tmp_path: Path, monkeypatch, capsys) -> Non
     assert bench_set.main(['--maps', 'hall,office', '--out', str(tmp_path)]) == 143
     assert calls == ['hall']
     assert 'stopped at hall' in capsys.readouterr().err
+
+
+def test_a_parameters_file_reaches_every_maps_bench(tmp_path: Path, monkeypatch) -> None:
+    calls = []
+
+    def bench(argv: list[str]) -> int:
+        calls.append(argv)
+        return 0
+
+    monkeypatch.setattr(bench_set.bench_cli, 'main', bench)
+    params = tmp_path / 'params.yaml'
+    bench_set.main(['--maps', 'hall,office', '--params', str(params), '--out', str(tmp_path)])
+    assert [c[c.index('--params') + 1] for c in calls] == [str(params)] * 2
+    calls.clear()
+    bench_set.main(['--maps', 'hall', '--rerun', '--out', str(tmp_path)])
+    assert '--params' not in calls[0]  # the defaults, as before
