@@ -1185,31 +1185,29 @@ class Explorer:
 
     def _little_to_see(self, node: int) -> bool:
         """Whether a scan from ``node`` could see less unknown area than ``known.min_view_gain``
-        on every local map it lies on (``grid.visible_unknown``; beyond the paper).
+        on the map of everything seen (``global_map``; ``grid.visible_unknown``; beyond the
+        paper).
 
         Eq. 5 looks at a small window around the node's frontier; a node whose frontier is a
         few unknown cells in a corner, behind a pillar or along a wall passes it and is visited
         for nothing. On the hall (start 1, BFS) 32 of 77 moves, 218 of 566 m, added less than
         0.1 % to the coverage; the twelve targets among them under 1.25 m^2 of visible unknown
-        area added nothing, and no target that added coverage had less than 2.7 m^2. Off by
-        default (0): at 1 m^2 the runs that skipped a target drove other ways, and on 3 of 20
-        hall runs with other simulator seeds a robot ended with 4 % of the hall unseen after
-        marking targets unreachable (docs/RESULTS.md, twelfth session).
+        area added nothing, and no target that added coverage had less than 2.7 m^2. The view is
+        counted on the global map, not on each local map: an area seen half from one node and
+        half from another, on maps not yet merged, is unknown on both local maps (at 1 m^2 the
+        hall's BFS drove 464 m instead of 487 m; docs/RESULTS.md, twenty-fourth session). Off
+        by default (0; docs/RESULTS.md, twelfth and twenty-fourth sessions).
         """
         limit = self.config.known.min_view_gain
         if limit <= 0:
             return False
-        xy = self._poses()[node][:2]
-        least = None
-        for mid, rec in self.tree.maps.items():
-            cell = _cell_on(rec.grid, self._map_in_root(mid), xy)
-            if cell is None:
-                continue
-            unknown = visible_unknown(self._map_states(mid), cell, self._view_beams(rec.grid))
-            least = unknown if least is None else min(least, unknown)
-        if least is None:
+        grid = self.global_map()  # in the root frame
+        cell = _cell_on(grid, np.zeros(3), self._poses()[node][:2])
+        if cell is None:
             return False
-        area = least * self.config.grid.resolution**2
+        cfg = self.config.grid
+        states = grid.states(cfg.free_probability, cfg.occupied_probability)
+        area = visible_unknown(states, cell, self._view_beams(grid)) * grid.resolution**2
         if area < limit:
             LOG.debug('node %d: %.2f m^2 left to see, not visited', node, area)
             return True

@@ -9,10 +9,12 @@ from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import (
     Explorer,
     Observation,
+    _cell_on,
     constrained_correction,
     render_scans,
 )
 from frontier_tree_explorer.core.geometry import inverse, transform_points
+from frontier_tree_explorer.core.grid import LocalGrid, visible_unknown
 
 
 def _room_cloud(width: float = 6.0, height: float = 4.0, step: float = 0.02) -> np.ndarray:
@@ -146,7 +148,7 @@ def test_after_a_bump_at_a_wall_the_path_first_backs_out_of_it() -> None:
 
 
 def test_render_map_draws_on_a_given_lattice_and_refines_when_complete() -> None:
-    from frontier_tree_explorer.core.grid import FREE, OCCUPIED, LocalGrid
+    from frontier_tree_explorer.core.grid import FREE, OCCUPIED
 
     explorer = Explorer(ExplorerConfig())
     decision = explorer.step(Observation(_room_cloud(), np.zeros((0, 2)), np.zeros(3)))
@@ -364,6 +366,26 @@ def test_a_target_with_less_to_see_than_min_view_gain_is_not_visited() -> None:
     assert reasons == {'little_to_see'}
     always = Explorer(ExplorerConfig().replace(known__min_view_gain=0.0))  # 0: every target
     assert always.step(Observation(room, free_ends, np.zeros(3))).target_node is not None
+
+
+def test_the_view_gain_is_counted_on_the_map_of_everything_seen(monkeypatch) -> None:
+    """The unknown a target could see is read off the global map (every node's scans), not off
+    the local maps, which do not know what other nodes saw until a loop closing merges them."""
+    room, free_ends = _open_room()  # the east side open: about 30 m^2 unknown in sight
+    explorer = Explorer(ExplorerConfig().replace(known__min_view_gain=1.0))
+    target = explorer.step(Observation(room, free_ends, np.zeros(3))).target_node
+    assert target is not None and not explorer._little_to_see(target)
+    # the same target where the whole building around it has been seen free (from elsewhere)
+    seen = LocalGrid.empty(20.0, explorer.config.grid.resolution)
+    seen.log_odds[:] = explorer.config.grid.log_odds_min
+    monkeypatch.setattr(explorer, 'global_map', lambda: seen)
+    assert explorer._little_to_see(target)
+    # while its local map alone still shows the open side unknown
+    mid = explorer.tree.nodes[0].map_id
+    grid = explorer.tree.maps[mid].grid
+    cell = _cell_on(grid, explorer._map_in_root(mid), explorer._poses()[target][:2])
+    unknown = visible_unknown(explorer._map_states(mid), cell, explorer._view_beams(grid))
+    assert unknown * grid.resolution**2 > 10.0
 
 
 @pytest.mark.parametrize('map_distances', [True, False])
