@@ -6,7 +6,9 @@ Writes ``OUT/summary.json`` (exactly ``sim.runner.SUMMARY_KEYS``) and ``OUT/run.
 map with the frontier tree and the travelled path, as the paper's Fig. 6(b)) and prints a
 one-line summary. Bad input (a map file that cannot be read, a start pose off the map or inside
 an obstacle, a bad parameter file) exits with code 2 and a one-line message on stderr; a run that
-fails inside the exploration exits with code 1 (the traceback only at ``--log-level DEBUG``).
+fails inside the exploration exits with code 1 (the traceback only at ``--log-level DEBUG``); a
+run that ends without exploring the map (the robot stuck, or ``explore.max_steps`` reached)
+writes its outputs, says ``INCOMPLETE (why)`` and exits with code 3, so that a script can tell.
 
 The helpers here (``load_config``, ``resolve_start``, ``summary_dict``, ``summary_line``) are
 shared with ``frontier-tree-bench``.
@@ -36,6 +38,7 @@ N_START_POSES = 10  # --start-index picks one of this many spread start poses pe
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1
 EXIT_BAD_INPUT = 2
+EXIT_INCOMPLETE = 3  # the run ended unexplored (stuck, explore.max_steps); its outputs written
 LOG_LEVELS = ('DEBUG', 'INFO', 'WARNING', 'ERROR')
 
 LOG = logging.getLogger(__name__)
@@ -281,6 +284,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
         description='Explore a map in the headless simulator and score the run.',
+        epilog=f'Exit codes: {EXIT_OK} explored, {EXIT_INCOMPLETE} ended without exploring the '
+        f'map (stuck, or explore.max_steps; the outputs are written), {EXIT_RUN_FAILED} the '
+        f'exploration failed, {EXIT_BAD_INPUT} bad input (map, start, parameters).',
     )
     add_common_arguments(parser, 'out/sim')
     where = parser.add_mutually_exclusive_group()
@@ -337,7 +343,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_RUN_FAILED
     if not args.quiet:
         print(f'{summary_line(summary, label, result.stop_reason)} -> {out_dir}')
-    return EXIT_OK
+    return EXIT_OK if summary['completed'] else EXIT_INCOMPLETE
 
 
 if __name__ == '__main__':

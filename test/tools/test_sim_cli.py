@@ -250,6 +250,19 @@ def test_summary_dict_keeps_exactly_the_keys() -> None:
         sim_cli.summary_dict({k: 0 for k in runner.SUMMARY_KEYS if k != 'coverage'})
 
 
+def test_a_run_that_ends_unexplored_exits_3_with_its_outputs(tmp_path: Path, capsys) -> None:
+    params = tmp_path / 'params.yaml'
+    params.write_text('explorer:\n  ros__parameters:\n    explore.max_steps: 1\n')
+    out_dir = tmp_path / 'out'
+    code, out, err = _run(
+        ['--map', 'small_room', '--params', str(params), '--out', str(out_dir)], capsys
+    )
+    assert code == sim_cli.EXIT_INCOMPLETE == 3, err
+    assert not json.loads((out_dir / 'summary.json').read_text())['completed']
+    assert (out_dir / 'run.png').is_file()
+    assert ' INCOMPLETE (max_steps): ' in out
+
+
 def test_summary_line_says_why_an_incomplete_run_stopped() -> None:
     summary = {k: 0 for k in runner.SUMMARY_KEYS} | {'strategy': 'bfs', 'completed': False}
     assert ' INCOMPLETE (stuck): ' in sim_cli.summary_line(summary, 'room', 'stuck')
