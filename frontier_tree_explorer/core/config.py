@@ -94,9 +94,10 @@ class KnownConfig:
     entropy_window: int = 7  # side of the square window W [cells]
     entropy_limit: float = 5.0  # H summed over W below this: known [nats]
     # Beyond the paper, off by default: a target from which a 360 degree scan could see less
-    # unknown area than this (``grid.visible_unknown`` on every local map) is not visited
-    # [m^2]; 0 visits all. At 1 m^2 BFS drove 12-15 % less but missed 4 % of the hall on 3 of
-    # 20 runs with other simulator seeds and lost its lead over DFS (docs/RESULTS.md)
+    # unknown area than this (``grid.visible_unknown`` on the global map) is not visited
+    # [m^2]; 0 visits all. At 1 m^2 BFS drove 19 % less on the benchmark set at the same
+    # completeness, but DFS 36 % less on the hall, where BFS then lost its lead over DFS
+    # (docs/RESULTS.md, twenty-fourth session)
     min_view_gain: float = 0.0
 
 
