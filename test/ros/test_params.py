@@ -4,12 +4,14 @@ import math
 from pathlib import Path
 
 import pytest
+import rclpy
 import yaml
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from frontier_tree_explorer.core.config import ExplorerConfig, flat_fields, parameters_from_yaml
 from frontier_tree_explorer.core.errors import ConfigError
+from frontier_tree_explorer.ros.explorer_node import ExplorerNode
 from frontier_tree_explorer.ros.params import (
     add_validation_callback,
     config_with_changes,
@@ -146,7 +148,7 @@ def test_default_yaml_lists_every_explorer_parameter_with_the_core_default():
         ), name
 
 
-@pytest.mark.parametrize('name', ['default.yaml', 'p3dx.yaml', 'sim.yaml'])
+@pytest.mark.parametrize('name', ['default.yaml', 'p3dx.yaml', 'sim.yaml', 'short_travel.yaml'])
 def test_config_files_are_valid_for_the_nodes_that_read_them(ctx, name):
     path = str(CONFIG_DIR / name)
     data = yaml.safe_load(Path(path).read_text())
@@ -155,6 +157,25 @@ def test_config_files_are_valid_for_the_nodes_that_read_them(ctx, name):
             flat = parameters_from_yaml(data, node_name)
             schema = {k: v for k, v in flat.items() if k in flat_fields()}
             ExplorerConfig.from_flat(schema)  # raises ConfigError naming a bad value
+
+
+def test_short_travel_yaml_overlays_the_robots_file():
+    """Two ``--params-file``, as README says: the robot's values and the overlay's both hold."""
+    context = rclpy.Context()
+    rclpy.init(context=context, args=[
+        'explorer', '--ros-args', '--params-file', str(CONFIG_DIR / 'p3dx.yaml'),
+        '--params-file', str(CONFIG_DIR / 'short_travel.yaml'),
+    ])
+    try:
+        node = ExplorerNode(context=context)
+        try:
+            assert node.config.known.min_view_gain == pytest.approx(1.0)  # the overlay
+            assert node.config.scan.max_range == pytest.approx(5.6)  # the robot's file
+            assert node.config.known.entropy_limit == ExplorerConfig().known.entropy_limit
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 def test_p3dx_yaml_is_the_two_urg_04lx_robot():
