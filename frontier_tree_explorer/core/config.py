@@ -96,8 +96,8 @@ class KnownConfig:
     # Beyond the paper, off by default: a target from which a 360 degree scan could see less
     # unknown area than this (``grid.visible_unknown`` on the global map) is not visited
     # [m^2]; 0 visits all. At 1 m^2 BFS drove 19 % less on the benchmark set at the same
-    # completeness, but DFS 36 % less on the hall, where BFS then lost its lead over DFS
-    # (docs/RESULTS.md, twenty-fourth session)
+    # completeness (config/short_travel.yaml), but DFS 36 % less on the hall, where BFS then
+    # lost its lead, and DFS lost completeness (docs/RESULTS.md, twenty-fourth session)
     min_view_gain: float = 0.0
 
 
