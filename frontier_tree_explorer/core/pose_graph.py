@@ -69,8 +69,13 @@ INFORMATION_FLOOR = 0.01
 # Robust loss scale in standard deviations (scipy's soft_l1): larger residuals count less.
 LOSS_SCALE = 2.0
 # A pair's match whose whitened residual in a first solution exceeds this many standard
-# deviations is dropped before the final one (``solve``).
-OUTLIER_SIGMAS = 5.0
+# deviations is dropped before the final one (``solve``). At 5, two matches half a degree off
+# (room_with_corner start 1, BFS: pairs 6 m apart sharing a tenth of their points, 4.9 sigma
+# at the true poses) bent the first solution until they sat at 2.2 sigma and kept a wing of
+# the map turned by 0.2 degree (coverage 0.980; 0.990 at 2). The right matches sit far below
+# (median 0.17, 90th percentile 0.52 there): at 2 the benchmark set's BFS final maps reach
+# 0.99 on 127 of 140 runs instead of 126 (docs/RESULTS.md, twenty-fifth session)
+OUTLIER_SIGMAS = 2.0
 # ``MatchWorkers``: fewer pairs are matched in this process (a refinement of the hall matches
 # about 1500 per round); the pairs go to the processes in this many parts per process
 MIN_PARALLEL_PAIRS = 200

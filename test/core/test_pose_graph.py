@@ -437,6 +437,25 @@ def test_solve_drops_a_wrong_match_that_the_robust_loss_still_follows():
     assert solve(start, matches, edges, fixed=0)[1] == 0  # nothing to drop: one solution
 
 
+def test_solve_drops_a_wrong_match_the_first_solution_half_follows():
+    # half a degree off, as two matches of room_with_corner start 1 were (the pairs 6 m apart,
+    # sharing a tenth of their points): the first solution bends towards it until its residual
+    # is under 5 standard deviations, and with it the map stays turned
+    truth = _in_root(TRUE_POSES)
+    clouds = _clouds(_room(), TRUE_POSES)
+    start = _perturbed(truth, np.random.default_rng(3))
+    matches = match_constraints(start, clouds, _WIDE)
+    good = next(c for c in matches if (c.i, c.j) == (0, 1))
+    turned = Constraint(0, 1, compose(good.z, [0.0, 0.0, np.radians(0.5)]), good.sqrt_information)
+    with_wrong = [c for c in matches if c is not good] + [turned]
+    edges = edge_constraints({})
+    followed = optimize(start, with_wrong, fixed=0)
+    assert 2.0 < residual_norms(followed, [turned])[0] < 5.0
+    solved, dropped = solve(start, with_wrong, edges, fixed=0)
+    assert dropped == 1
+    assert _errors(solved, truth) < 0.5 * _errors(followed, truth)
+
+
 def test_keyframe_pairs_take_the_nearest_nodes_and_keyframes_within_the_radius_once():
     nodes = {0: np.zeros(3), 1: np.array([4.0, 0.0, 0.0]), 2: np.array([30.0, 0.0, 0.0])}
     keyframes = {-1: np.array([1.0, 0.0, 0.0]), -2: np.array([1.8, 0.0, 0.0]),
