@@ -31,7 +31,7 @@ explorer:
     frontier.min_group_cells: 16     # shorter groups (extent under 0.8 m) are dropped
     frontier.standoff: 0.5            # [m]
     # loop closing (paper 3.2)
-    loop_closing.max_bhattacharyya: 0.12
+    loop_closing.max_bhattacharyya: 0.3   # candidate gate (eq. 2; paper 0.12, calibrated on the set)
     loop_closing.min_matching_ratio: 0.85
     loop_closing.correspondence_distance: 0.1   # [m]
     loop_closing.voxel_pyramid: [0.5, 0.25, 0.1, 0.05]   # [m], coarse to fine

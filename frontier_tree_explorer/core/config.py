@@ -72,7 +72,12 @@ class FrontierConfig:
 class LoopClosingConfig:
     """Loop-closing detection by direction histogram and ICP (§3.2)."""
 
-    max_bhattacharyya: float = 0.12  # candidate if the best D_B is below this (eq. 2)
+    # candidate if the best D_B is below this (eq. 2). The paper's 0.12 passed no revisit on
+    # nav2/depot (pillars and shelves: revisits within 1.5 m at a median of 0.21), 6 % on
+    # aws_small_house, a quarter to a half on three more maps; 0.3 passes 93 % on the depot and
+    # 99-100 % on the others; ICP and the ratio (eq. 3) still decide
+    # (bench/calibrate_histogram_gate.py; docs/RESULTS.md, twenty-seventh session)
+    max_bhattacharyya: float = 0.3
     min_matching_ratio: float = 0.85  # loop closing if Cor exceeds this (eq. 3)
     correspondence_distance: float = 0.1  # a point pair closer than this corresponds [m]
     voxel_pyramid: list[float] = dataclasses.field(

@@ -1249,7 +1249,8 @@ class Explorer:
         in the reference frame) the ratio is the share of the scan's points the map explains
         among those that land on known cells (``_explained``), not eq. 3. Without it the
         reference is a node's cloud, and ICP uses only the wall faces both scans face
-        (``scan_matching.visible_to_both``): not one face of a thin wall onto the other.
+        (``scan_matching.visible_to_both``), and the ratio only the pairs on faces turned the
+        same way (``same_face_ratio``): not one face of a thin wall onto the other.
 
         Loop closing accepts a matching ratio above ``min_matching_ratio`` within
         ``max_translation_correction`` / ``max_rotation_correction`` of ``guess``; localization
@@ -1278,6 +1279,7 @@ class Explorer:
                 result = sm.match_scans(
                     reference, cloud, guess, correspondence_distance=lc.correspondence_distance,
                     voxel_pyramid=lc.voxel_pyramid, both_clouds=both_clouds,
+                    same_face_ratio=both_clouds,
                 )
         except ScanMatchError as exc:
             LOG.info('scan matching failed: %s', exc)

@@ -424,6 +424,7 @@ def match_scans(
     heading_peaks: int = 2,
     refine_starts: int = 2,
     both_clouds: bool = False,
+    same_face_ratio: bool = False,
 ) -> MatchResult:
     """Match ``current`` (M, 2) against ``reference`` (N, 2) [m]; return the best ``MatchResult``.
 
@@ -435,8 +436,12 @@ def match_scans(
     kiss-icp on ``voxel_pyramid`` [m] and the result with the highest matching ratio (eq. 3, at
     ``correspondence_distance`` [m]) wins. ``both_clouds`` (with ``initial_guess``): the
     reference is one scan taken at its origin, and ICP uses only the wall faces both scanners
-    face at the guess (``visible_to_both``); the ratio still counts all points. Raises
-    ``ScanMatchError`` for fewer than 10 points.
+    face at the guess (``visible_to_both``); the ratio still counts all points. With
+    ``same_face_ratio`` (both clouds seen from their frames' origins) the refined starts' ratio
+    counts only the points matched on a wall face turned the same way (``same_face``), as
+    ``refine_pose``'s: a thin wall's two faces seen from its two sides lie within the
+    correspondence distance when one is slid onto the other, and the near side's dense points
+    then fill eq. 3's count on their own. Raises ``ScanMatchError`` for fewer than 10 points.
     """
     ref, cur = _finite_clouds(reference, current)
     if not voxel_pyramid:
@@ -482,10 +487,14 @@ def match_scans(
         ratio = _ratio(tree, len(ref), transform_points(pose, cur), correspondence_distance)
         coarse.append((ratio, pose, theta))
     coarse.sort(key=lambda item: -item[0])
+    normals = (surface_normals(ref), surface_normals(cur)) if same_face_ratio else None
     best: tuple[float, FloatArray, float] | None = None
     for _, pose0, theta in coarse[: max(1, refine_starts)]:
         pose = pyramid.align(sources, pose0, slice(n_coarse, None))
-        ratio = _ratio(tree, len(ref), transform_points(pose, cur), correspondence_distance)
+        faces = None if normals is None else (normals[0], normals[1], pose)
+        ratio = _ratio(
+            tree, len(ref), transform_points(pose, cur), correspondence_distance, faces
+        )
         if best is None or ratio > best[0]:
             best = (ratio, pose, theta)
     assert best is not None
