@@ -14,6 +14,7 @@ import pytest
 
 from frontier_tree_explorer.core import scan_matching as sm
 from frontier_tree_explorer.core.config import ExplorerConfig
+from frontier_tree_explorer.core.explorer import Explorer
 from frontier_tree_explorer.core.geometry import relative
 from frontier_tree_explorer.sim.maps import load_map
 from frontier_tree_explorer.sim.runner import observe
@@ -55,3 +56,16 @@ def test_a_revisit_on_one_side_of_the_wall_keeps_its_ratio(hall):
     assert faces.matching_ratio > threshold
     assert faces.matching_ratio == pytest.approx(plain.matching_ratio, abs=0.02)
     assert np.hypot(*(faces.transform[:2] - truth[:2])) < 0.05
+
+
+def test_the_explorer_rejects_the_two_faces_and_accepts_the_revisit(hall):
+    config = ExplorerConfig().replace(**{'refine.enabled': False})
+    outside, inside = np.asarray(OUTSIDE), np.asarray(INSIDE)
+    second = outside + np.array([-0.5, 0.0, 2.0])
+    first = cloud_at(hall, outside)
+    with Explorer(config) as explorer:  # the loop-closing match of a node's stored cloud
+        faces = explorer._match_points(first, cloud_at(hall, inside), relative(outside, inside))
+        revisit = explorer._match_points(first, cloud_at(hall, second), relative(outside, second))
+    assert faces is None
+    assert revisit is not None
+    assert np.hypot(*(revisit.transform[:2] - relative(outside, second)[:2])) < 0.05
