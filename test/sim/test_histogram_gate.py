@@ -9,30 +9,30 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_world import RES, room
 
 from frontier_tree_explorer.core import scan_matching as sm
 from frontier_tree_explorer.core.config import ExplorerConfig
-from frontier_tree_explorer.sim.maps import IMAGE_FREE, IMAGE_OCCUPIED, from_image_state
+from frontier_tree_explorer.sim.maps import IMAGE_OCCUPIED, from_image_state
 from frontier_tree_explorer.sim.runner import observe
 from frontier_tree_explorer.sim.world import Simulator
 
-RES = 0.05
 PAPER_THRESHOLD = 0.12
 
 
 def pillar_hall(width: float = 20.0, height: float = 12.0, pillar: float = 0.3,
                 spacing: float = 1.5, wall: float = 0.2):
-    """A hall ``width`` x ``height`` [m] centred on the origin, square pillars of side
-    ``pillar`` [m] every ``spacing`` [m] (their lower left corners at ``-width / 2 + k spacing``,
-    ``-height / 2 + k spacing``)."""
-    n_w, n_h, n_t = round(width / RES), round(height / RES), round(wall / RES)
-    state = np.full((n_h + 2 * n_t, n_w + 2 * n_t), IMAGE_OCCUPIED, dtype=np.int8)
-    state[n_t : n_t + n_h, n_t : n_t + n_w] = IMAGE_FREE
-    side, step = round(pillar / RES), round(spacing / RES)
-    for row in range(n_t + step, n_t + n_h - side, step):
-        for col in range(n_t + step, n_t + n_w - side, step):
+    """test_world's ``room`` ``width`` x ``height`` [m] centred on the origin, with square
+    pillars of side ``pillar`` [m] every ``spacing`` [m] (their lower left corners at
+    ``-width / 2 + k spacing``, ``-height / 2 + k spacing``)."""
+    hall = room(width, height, wall)
+    state = hall.image_state.copy()
+    n_t, side, step = round(wall / RES), round(pillar / RES), round(spacing / RES)
+    rows, cols = state.shape
+    for row in range(n_t + step, rows - n_t - side, step):
+        for col in range(n_t + step, cols - n_t - side, step):
             state[row : row + side, col : col + side] = IMAGE_OCCUPIED
-    return from_image_state(state, RES, (-width / 2 - wall, -height / 2 - wall, 0.0))
+    return from_image_state(state, RES, hall.origin)
 
 
 def histogram_at(gt, config: ExplorerConfig, pose: tuple[float, float, float]) -> np.ndarray:
