@@ -51,6 +51,7 @@ from frontier_tree_explorer.core.geometry import (
     inverse,
     relative,
     transform_points,
+    wrap_angle,
 )
 from frontier_tree_explorer.core.grid import (
     FREE,
@@ -111,6 +112,16 @@ STUCK_FAILURES = 3
 # start 6 before the simulator's collision fix: 30 targets given up from one spot, coverage 0.77).
 STUCK_BLOCKS = 3
 STUCK_RADIUS = 0.1
+# Localization accepts a correction beyond ``loop_closing.max_tracking_*`` (up to the loop
+# closing's tolerances) only when its match explains ``min_matching_ratio`` of the scan and the
+# localization right before it asked for the same correction, within these [m] and [rad]
+# (``_track_on_map``): parts of one merged map can lie farther apart than drift.
+CONFIRM_TRANSLATION = 0.15
+CONFIRM_ROTATION = 0.05
+# ... and only on a map the robot has localized on this many times in a row, each match within
+# the tracking gate and pinning both directions: then it is the map's parts lying apart, not
+# drift that a loop closing should correct.
+LOCALIZED_MATCHES = 3
 # Localization needs at least this share of the scan's points on cells the map knows.
 MIN_KNOWN_SHARE = 0.3
 # A direction whose normal information is below this share of the largest is not pinned down
@@ -269,6 +280,11 @@ class Explorer:
         self._keyframes: list[_Keyframe] = []
         self._odometry_links: list[tuple[int, int, NDArray[np.float64]]] = []
         self._chain_tail: tuple[int, NDArray[np.float64]] | None = None
+        # the root-frame correction (3,) the last localization found beyond the tracking gate,
+        # for the next one to confirm; the map the last accepted ones were on, and how many in a
+        # row (``_track_on_map``)
+        self._pending_correction: NDArray[np.float64] | None = None
+        self._localized_on: tuple[int | None, int] = (None, 0)
         strategy = self.config.explore.strategy
         self._strategy = None if strategy == 'nearest' else get_strategy(strategy)
         if strategy == 'bfs':
@@ -760,10 +776,63 @@ class Explorer:
         here_root = compose(poses[node], est)
         anchor = self._nearest_visited(here_root[:2])
         guess = relative(poses[anchor], here_root)  # the robot in the anchor node's frame
-        result = self._match_on_map(anchor, cloud, guess, tracking=not wide)
+        if wide:
+            self._pending_correction = None
+            result = self._match_on_map(anchor, cloud, guess, tracking=False)
+            self._localized_on = (None, 0)
+        else:
+            result = self._track_on_map(anchor, cloud, guess)
         if result is None:
             return est
         return compose(relative(poses[node], poses[anchor]), result.transform)
+
+    def _track_on_map(
+        self, anchor: int, cloud: NDArray[np.float64], guess: NDArray[np.float64]
+    ) -> sm.MatchResult | None:
+        """Localization's match on ``anchor``'s map (``_match_on_map``, tracking).
+
+        Within ``max_tracking_*`` of ``guess`` a match is accepted as it is. A larger one, up to
+        the loop closing's tolerances and on a ratio of at least ``min_matching_ratio``, only on
+        a map the last LOCALIZED_MATCHES accepted matches were on, each pinning both directions,
+        and when the localization right before it found the same correction (root frame, within
+        CONFIRM_*). One merged map's parts can lie farther apart than odometry drifts between
+        two scans: on the hall (DFS start 2) map 97, merged from loops corrected one by one,
+        held the rooms around node 160 0.8 m off the corridor at node 197, 5 m away; the robot
+        localized on it near 197, every match near 160 then asked for 0.6-0.85 m, each was
+        rejected, the robot bumped and gave up 13 targets (coverage 0.964). On a map the robot
+        has just come to, a large correction is drift for a loop closing to spread over the
+        loop: taken here, the whole loop's error would go into one edge (explore_bench
+        loop_with_corridor DFS start 2: 0.63 m onto the root's map as the robot came round,
+        coverage 0.990 -> 0.984; loop DFS start 2 after one match on the new map that was
+        0.69 m off along a corridor, 0.985 -> 0.978).
+        """
+        lc = self.config.loop_closing
+        wide = (lc.max_translation_correction, lc.max_rotation_correction)
+        result = self._match_on_map(anchor, cloud, guess, tracking=True, tolerances=wide)
+        pending, self._pending_correction = self._pending_correction, None
+        map_id = self.tree.nodes[anchor].map_id
+        if result is not None and self._within_tracking(guess, result.transform):
+            if result.pinned_directions == 2:  # along a corridor it does not tell where it is
+                last, count = self._localized_on
+                self._localized_on = (map_id, count + 1 if last == map_id else 1)
+            return result
+        if (result is None or result.matching_ratio < lc.min_matching_ratio
+                or self._localized_on[0] != map_id
+                or self._localized_on[1] < LOCALIZED_MATCHES):
+            return None
+        anchor_pose = self._poses()[anchor]
+        correction = compose(compose(anchor_pose, result.transform),
+                             inverse(compose(anchor_pose, guess)))
+        agrees = pending is not None and (
+            np.hypot(*(correction[:2] - pending[:2])) < CONFIRM_TRANSLATION
+            and abs(wrap_angle(correction[2] - pending[2])) < CONFIRM_ROTATION
+        )
+        if agrees:
+            LOG.info('localized %.2f m, %.2f rad off the estimate (confirmed by the scan before)',
+                     np.hypot(*correction[:2]), correction[2])
+            return result
+        self._pending_correction = correction
+        return None
 
     def _match_on_map(
         self,
@@ -772,6 +841,7 @@ class Explorer:
         guess: NDArray[np.float64],
         *,
         tracking: bool,
+        tolerances: tuple[float, float] | None = None,
     ) -> sm.MatchResult | None:
         """Match ``cloud`` against the walls of ``anchor``'s local map near ``guess``.
 
@@ -794,7 +864,8 @@ class Explorer:
             return None
         reference = transform_points(inverse(anchor_on_map), points[near])
         known = (rec.grid, self._map_states(rec.id) != UNKNOWN, inverse(anchor_on_map))
-        result = self._match_points(reference, cloud, guess, tracking=tracking, known=known)
+        result = self._match_points(reference, cloud, guess, tracking=tracking, known=known,
+                                    tolerances=tolerances)
         if result is not None:
             LOG.debug('matched on map %d at node %d (ratio %.2f)', rec.id, anchor,
                       result.matching_ratio)
@@ -1242,6 +1313,7 @@ class Explorer:
         tracking: bool = False,
         known: tuple[LocalGrid, NDArray[np.bool_], NDArray[np.float64]] | None = None,
         faces: bool | None = None,
+        tolerances: tuple[float, float] | None = None,
     ) -> sm.MatchResult | None:
         """ICP of ``cloud`` against ``reference`` from ``guess``; the result if accepted.
 
@@ -1257,7 +1329,8 @@ class Explorer:
         (``tracking``) accepts a lower ratio, ``min_tracking_ratio``, but only close to ``guess``,
         which odometry over a few metres keeps within ``max_tracking_*``. The result carries the
         ratio it was accepted on. ``faces`` sets whether ICP keeps only the faces both scans see
-        (default: when the reference is a node's cloud, ``known is None``).
+        (default: when the reference is a node's cloud, ``known is None``); ``tolerances``
+        ([m], [rad]) replaces the translation and rotation limits.
         """
         lc = self.config.loop_closing
         if tracking:
@@ -1266,6 +1339,8 @@ class Explorer:
         else:
             min_ratio = lc.min_matching_ratio
             max_t, max_r = lc.max_translation_correction, lc.max_rotation_correction
+        if tolerances is not None:
+            max_t, max_r = tolerances
         reference = sm.finite_points(reference)
         tree = cKDTree(reference)  # one tree for ICP, the ratio and the pinned directions
         both_clouds = known is None if faces is None else faces
@@ -1296,11 +1371,12 @@ class Explorer:
             LOG.info('match rejected: %.2f m, %.2f rad from the estimate',
                      np.hypot(off[0], off[1]), off[2])
             return None
-        pinned = constrained_correction(
+        pinned, directions = _pinned_correction(
             guess, np.asarray(result.transform, dtype=float), cloud, reference,
             lc.correspondence_distance, reference_tree=tree,
         )
-        return dataclasses.replace(result, transform=pinned, matching_ratio=ratio)
+        return dataclasses.replace(result, transform=pinned, matching_ratio=ratio,
+                                   pinned_directions=directions)
 
     def _detect_accidental(self, node: int, prev: int | None) -> LoopClosure | None:
         """Accidental loop closing: histogram candidates (eqs. 1, 2), ICP and ratio (eq. 3)."""
@@ -2167,18 +2243,33 @@ def constrained_correction(
     heading correction is kept (walls pin the heading). ``reference_tree``: the reference's
     cKDTree if already built.
     """
+    return _pinned_correction(
+        est, matched, cloud, reference, distance, reference_tree=reference_tree
+    )[0]
+
+
+def _pinned_correction(
+    est: NDArray[np.float64],
+    matched: NDArray[np.float64],
+    cloud: NDArray[np.float64],
+    reference: NDArray[np.float64],
+    distance: float,
+    *,
+    reference_tree: cKDTree | None = None,
+) -> tuple[NDArray[np.float64], int]:
+    """``constrained_correction`` and the number of directions (0-2) the match pins down."""
     seen = sm.overlap(reference, cloud, matched, distance, reference_tree=reference_tree)
     info = sm.normal_information(cloud, mask=seen)
     vals, vecs = np.linalg.eigh(info)
     if vals[-1] <= 0:
-        return est
+        return est, 0
     # the correction in the robot frame, where the scan's normals are
     delta = transform_points(inverse(est), matched[None, :2])[0]
     pinned = [i for i in range(2) if vals[i] >= DEGENERATE_RATIO * vals[-1]]
     kept = sum((vecs[:, i] @ delta) * vecs[:, i] for i in pinned)
     corrected = compose(est, np.array([kept[0], kept[1], 0.0]))
     corrected[2] = matched[2]
-    return corrected
+    return corrected, len(pinned)
 
 
 def _end_heading(points: NDArray[np.float64]) -> float:

@@ -63,6 +63,8 @@ class MatchResult:
     rotation_guess: float  # heading guess from the histograms [rad] (theta or theta + pi)
     candidates_tried: int  # number of start poses refined by ICP
     rmse: float  # RMS distance of the corresponding point pairs [m] (nan if none)
+    # the directions of translation the match pins down (``explorer.constrained_correction``)
+    pinned_directions: int = 2
 
 
 # --------------------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ import pytest
 
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import (
+    LOCALIZED_MATCHES,
     Explorer,
     Observation,
     _cell_on,
@@ -254,6 +255,44 @@ def test_tracking_scans_are_kept_as_keyframes_linked_by_odometry() -> None:
     off.step(Observation(room, free_ends, np.zeros(3)))
     off.track(Observation(room, free_ends, moved))
     assert off._keyframes == [] and off._odometry_links == []
+
+
+def _tracked(explorer: Explorer, scan: np.ndarray, free_ends: np.ndarray) -> np.ndarray:
+    """Track one scan at the odometry pose of the root; the pose its keyframe was placed at."""
+    explorer.track(Observation(scan, free_ends, np.zeros(3)))
+    return explorer._keyframes[-1].in_node
+
+
+def test_a_correction_beyond_the_tracking_gate_needs_the_next_scan_to_confirm_it() -> None:
+    room, free_ends = _open_room()
+    # odometry still at the root, the robot 0.7 m north: beyond the 0.5 m tracking gate
+    shifted = transform_points(inverse([0.0, 0.7, 0.0]), room)
+    elsewhere = transform_points(inverse([0.4, 0.55, 0.0]), room)  # 0.4 m from the first
+
+    def localized_on_the_root_map() -> tuple[Explorer, np.ndarray]:
+        explorer = Explorer(ExplorerConfig())
+        explorer.step(Observation(room, free_ends, np.zeros(3)))
+        for _ in range(LOCALIZED_MATCHES):
+            pose = _tracked(explorer, room, free_ends)
+            assert pose == pytest.approx(np.zeros(3), abs=0.03)
+        return explorer, pose
+
+    explorer, pose = localized_on_the_root_map()
+    assert _tracked(explorer, shifted, free_ends) == pytest.approx(pose)
+    assert _tracked(explorer, shifted, free_ends) == pytest.approx([0.0, 0.7, 0.0], abs=0.03)
+
+    # two scans that ask for different large corrections confirm neither
+    explorer, pose = localized_on_the_root_map()
+    assert _tracked(explorer, shifted, free_ends) == pytest.approx(pose)
+    assert _tracked(explorer, elsewhere, free_ends) == pytest.approx(pose)
+
+    # nor on a map the robot has localized on fewer times in a row: drift for a loop closing
+    explorer = Explorer(ExplorerConfig())
+    explorer.step(Observation(room, free_ends, np.zeros(3)))
+    for _ in range(LOCALIZED_MATCHES - 1):
+        pose = _tracked(explorer, room, free_ends)
+    assert _tracked(explorer, shifted, free_ends) == pytest.approx(pose)
+    assert _tracked(explorer, shifted, free_ends) == pytest.approx(pose)
 
 
 def test_a_keyframe_that_no_match_places_is_left_out_of_the_final_map() -> None:
