@@ -258,6 +258,11 @@ class Explorer:
         # scan points next to the robot when it bumped: (node, (K, 2) points in its frame)
         self._bumps: list[tuple[int, NDArray[np.float64]]] = []
         self._sweeps = 0
+        # targets given up without a path in a decision where STUCK_FAILURES or more had none
+        # (the robot's spot, not the targets), tried once more when nothing else is left; and
+        # those tried again already (``_decide``)
+        self._retry_later: list[int] = []
+        self._retried: set[int] = set()
         self._pose_cache: dict[int, NDArray[np.float64]] | None = None
         self._traversable_cache: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
         self._occupied_cache: dict[int, NDArray[np.float64]] = {}
@@ -1636,6 +1641,7 @@ class Explorer:
         escape: NDArray[np.float64] | None = None,
     ) -> Decision:
         failures = 0  # targets without a path in this decision
+        no_path: list[int] = []  # the targets given up for it
         field = None
         while True:
             if field is None or field[0] != self.tree.nodes[self._current].map_id:
@@ -1650,6 +1656,9 @@ class Explorer:
                 continue
             if choice is not None and not choice.revisit and self._little_to_see(choice.node):
                 self.tree.mark_explored(choice.node, 'little_to_see')
+                continue
+            if choice is None and self._retry_later:
+                self._retry_given_up()
                 continue
             if choice is None and self._sweeps < MAX_FINAL_SWEEPS:
                 self._sweeps += 1
@@ -1695,6 +1704,9 @@ class Explorer:
             else:
                 self.tree.mark_explored(choice.node, 'unreachable')
                 self.unreachable_targets += 1
+                no_path.append(choice.node)
+        if failures >= STUCK_FAILURES:
+            self._retry_later += [n for n in no_path if n not in self._retried]
         self._target = choice
         self._planned_length = plan.length_m
         self._plan_points = plan.points
@@ -1713,6 +1725,23 @@ class Explorer:
             loop_closure=closure,
             decision_time_ms=1e3 * (time.perf_counter() - t0),
         )
+
+    def _retry_given_up(self) -> None:
+        """Open the targets given up from a hemmed-in spot again, once (``_retry_later``).
+
+        A robot whose estimate lies where its map has no way out (pressed against a wall, or
+        relocalized onto another map 0.5-0.8 m from its own) finds no path to one target after
+        another, and each is marked unreachable: room_with_corner BFS start 7 gave up five
+        children of one node that way, with a room behind them (coverage 0.984).
+        """
+        for node in self._retry_later:
+            if self.tree.nodes[node].explored_reason == 'unreachable':  # not known since
+                self.tree.reopen(node)
+                self.unreachable_targets -= 1
+        LOG.info('%d target(s) given up from a hemmed-in spot are tried once more',
+                 len(self._retry_later))
+        self._retried.update(self._retry_later)
+        self._retry_later = []
 
     def _distance_field(
         self, escape: NDArray[np.float64] | None

@@ -497,3 +497,38 @@ def test_a_robot_that_moves_between_blocked_approaches_is_not_stuck() -> None:
     # an approach that was not blocked starts the count again
     assert not watch.update(spot, blocked=False)
     assert not watch.update(spot, blocked=True)
+
+
+def test_targets_given_up_from_a_hemmed_in_spot_are_tried_once_more(monkeypatch) -> None:
+    """No path to three targets in a row from one spot: tried again when nothing else is left."""
+    from frontier_tree_explorer.core.explorer import STUCK_FAILURES
+
+    cloud = _room_cloud()
+    shut = ~((np.abs(cloud[:, 0]) > 2.9) & (np.abs(cloud[:, 1]) < 1.0))
+    shut &= ~((np.abs(cloud[:, 1]) > 1.9) & (np.abs(cloud[:, 0]) < 1.0))
+    bases = (0.0, np.pi / 2, np.pi, -np.pi / 2)
+    angles = np.concatenate([base + np.linspace(-0.4, 0.4, 40) for base in bases])
+    obs = Observation(cloud[shut], 8.0 * np.column_stack([np.cos(angles), np.sin(angles)]),
+                      np.zeros(3))  # open on all four sides
+    explorer = Explorer(ExplorerConfig())
+    plan_to = explorer._plan_to
+    hemmed_in: list[int] = []
+
+    def no_path_to_the_first(target, escape=None):
+        if target in hemmed_in or len(hemmed_in) < STUCK_FAILURES:
+            hemmed_in.append(target)
+            return None
+        return plan_to(target, escape)
+
+    monkeypatch.setattr(explorer, '_plan_to', no_path_to_the_first)
+    first = explorer.step(obs)
+    assert len(set(hemmed_in)) == STUCK_FAILURES and first.target_node not in hemmed_in
+    assert explorer.stats()['unreachable_targets'] == STUCK_FAILURES
+    monkeypatch.setattr(explorer, '_plan_to', plan_to)
+    # the last target blocked on approach, twice: given up, nothing else is left
+    explorer.report_unreachable()
+    assert explorer.step(obs).target_node == first.target_node
+    explorer.report_unreachable()
+    retry = explorer.step(obs)
+    assert retry.target_node in hemmed_in and not retry.complete
+    assert explorer.stats()['unreachable_targets'] == 1
