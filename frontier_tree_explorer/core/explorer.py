@@ -816,14 +816,21 @@ class Explorer:
         result = self._match_on_map(anchor, cloud, guess, tracking=True, tolerances=wide)
         pending, self._pending_correction = self._pending_correction, None
         map_id = self.tree.nodes[anchor].map_id
-        if result is not None and self._within_tracking(guess, result.transform):
+        # the gate on ICP's own answer, as for every match: one far off along a corridor is
+        # more likely a look-alike than drift, even where only its pinned part would be kept
+        if result is not None and self._within_tracking(guess, result.raw_transform):
             if result.pinned_directions == 2:  # along a corridor it does not tell where it is
                 last, count = self._localized_on
                 self._localized_on = (map_id, count + 1 if last == map_id else 1)
             return result
-        if (result is None or result.matching_ratio < lc.min_matching_ratio
-                or self._localized_on[0] != map_id
-                or self._localized_on[1] < LOCALIZED_MATCHES):
+        if result is None:
+            return None
+        localized = (self._localized_on[0] == map_id
+                     and self._localized_on[1] >= LOCALIZED_MATCHES)
+        if result.matching_ratio < lc.min_matching_ratio or not localized:
+            off = relative(guess, result.raw_transform)
+            LOG.info('match rejected: %.2f m, %.2f rad from the estimate',
+                     np.hypot(off[0], off[1]), off[2])
             return None
         anchor_pose = self._poses()[anchor]
         correction = compose(compose(anchor_pose, result.transform),
@@ -836,6 +843,8 @@ class Explorer:
             LOG.info('localized %.2f m, %.2f rad off the estimate (confirmed by the scan before)',
                      np.hypot(*correction[:2]), correction[2])
             return result
+        LOG.info('localization %.2f m, %.2f rad off the estimate: for the next scan to confirm',
+                 np.hypot(*correction[:2]), correction[2])
         self._pending_correction = correction
         return None
 
@@ -1381,7 +1390,7 @@ class Explorer:
             lc.correspondence_distance, reference_tree=tree,
         )
         return dataclasses.replace(result, transform=pinned, matching_ratio=ratio,
-                                   pinned_directions=directions)
+                                   raw_transform=result.transform, pinned_directions=directions)
 
     def _detect_accidental(self, node: int, prev: int | None) -> LoopClosure | None:
         """Accidental loop closing: histogram candidates (eqs. 1, 2), ICP and ratio (eq. 3)."""
