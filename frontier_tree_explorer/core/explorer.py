@@ -815,16 +815,16 @@ class Explorer:
         wide = (lc.max_translation_correction, lc.max_rotation_correction)
         result = self._match_on_map(anchor, cloud, guess, tracking=True, tolerances=wide)
         pending, self._pending_correction = self._pending_correction, None
+        if result is None:
+            return None
         map_id = self.tree.nodes[anchor].map_id
         # the gate on ICP's own answer, as for every match: one far off along a corridor is
         # more likely a look-alike than drift, even where only its pinned part would be kept
-        if result is not None and self._within_tracking(guess, result.raw_transform):
+        if self._within_tracking(guess, result.raw_transform):
             if result.pinned_directions == 2:  # along a corridor it does not tell where it is
                 last, count = self._localized_on
                 self._localized_on = (map_id, count + 1 if last == map_id else 1)
             return result
-        if result is None:
-            return None
         localized = (self._localized_on[0] == map_id
                      and self._localized_on[1] >= LOCALIZED_MATCHES)
         if result.matching_ratio < lc.min_matching_ratio or not localized:
@@ -1385,7 +1385,7 @@ class Explorer:
             LOG.info('match rejected: %.2f m, %.2f rad from the estimate',
                      np.hypot(off[0], off[1]), off[2])
             return None
-        pinned, directions = _pinned_correction(
+        pinned, directions = constrained_correction(
             guess, np.asarray(result.transform, dtype=float), cloud, reference,
             lc.correspondence_distance, reference_tree=tree,
         )
@@ -2269,7 +2269,7 @@ def constrained_correction(
     distance: float,
     *,
     reference_tree: cKDTree | None = None,
-) -> NDArray[np.float64]:
+) -> tuple[NDArray[np.float64], int]:
     """Apply a match's correction of ``est`` only along the directions the match pins down.
 
     In a corridor a scan constrains the position across it but not along it, and ICP's answer
@@ -2279,23 +2279,9 @@ def constrained_correction(
     (``overlap``): a corner that only the new scan sees pins nothing. The part along a
     direction with less than ``DEGENERATE_RATIO`` of the largest eigenvalue is dropped; the
     heading correction is kept (walls pin the heading). ``reference_tree``: the reference's
-    cKDTree if already built.
+    cKDTree if already built. Returns the corrected pose (3,) and how many directions (0-2)
+    the match pins down.
     """
-    return _pinned_correction(
-        est, matched, cloud, reference, distance, reference_tree=reference_tree
-    )[0]
-
-
-def _pinned_correction(
-    est: NDArray[np.float64],
-    matched: NDArray[np.float64],
-    cloud: NDArray[np.float64],
-    reference: NDArray[np.float64],
-    distance: float,
-    *,
-    reference_tree: cKDTree | None = None,
-) -> tuple[NDArray[np.float64], int]:
-    """``constrained_correction`` and the number of directions (0-2) the match pins down."""
     seen = sm.overlap(reference, cloud, matched, distance, reference_tree=reference_tree)
     info = sm.normal_information(cloud, mask=seen)
     vals, vecs = np.linalg.eigh(info)

@@ -74,13 +74,18 @@ def test_corridor_correction_keeps_the_position_along_the_corridor() -> None:
                           np.column_stack([xs, np.full_like(xs, -1.5)])])
     est = np.array([2.0, 0.1, 0.0])
     matched = np.array([1.6, 0.0, 0.02])  # slid 0.4 m along, 0.1 m across
-    out = constrained_correction(est, matched, corridor, transform_points(matched, corridor), 0.1)
+    out, pinned = constrained_correction(
+        est, matched, corridor, transform_points(matched, corridor), 0.1
+    )
+    assert pinned == 1
     assert out[0] == pytest.approx(2.0, abs=1e-6)  # along: kept from the estimate
     assert out[1] == pytest.approx(0.0, abs=1e-6)  # across: corrected
     assert out[2] == pytest.approx(0.02)
     # in a room both directions are pinned: the match is taken whole
     room = _room_cloud()
-    taken = constrained_correction(est, matched, room, transform_points(matched, room), 0.1)
+    reference = transform_points(matched, room)
+    taken, pinned = constrained_correction(est, matched, room, reference, 0.1)
+    assert pinned == 2
     assert taken == pytest.approx(matched, abs=1e-6)
 
 
@@ -94,11 +99,12 @@ def test_corridor_correction_ignores_an_end_wall_only_the_new_scan_sees() -> Non
     est = np.array([2.0, 0.1, 0.0])
     matched = np.array([1.6, 0.0, 0.0])
     reference = transform_points(matched, sides)  # ... the map only the corridor
-    out = constrained_correction(est, matched, scan, reference, 0.1)
+    out, _ = constrained_correction(est, matched, scan, reference, 0.1)
     assert out[0] == pytest.approx(2.0, abs=1e-3)  # the wall's two end points are shared
     assert out[1] == pytest.approx(0.0, abs=1e-3)
     # once the map holds the end wall too, it pins the position along the corridor
-    seen = constrained_correction(est, matched, scan, transform_points(matched, scan), 0.1)
+    seen, pinned = constrained_correction(est, matched, scan, transform_points(matched, scan), 0.1)
+    assert pinned == 2
     assert seen == pytest.approx(matched, abs=1e-6)
 
 
