@@ -222,6 +222,16 @@ class _RefinementGraph:
 
 
 @dataclasses.dataclass
+class PinnedMatch(sm.MatchResult):
+    """A match as the explorer accepts it (``Explorer._match_points``): ``transform`` is ICP's
+    correction kept to the directions the match pins down (``constrained_correction``)."""
+
+    raw_transform: NDArray[np.float64] = dataclasses.field(  # (3,) ICP's own answer
+        default_factory=lambda: np.zeros(3))
+    pinned_directions: int = 2  # how many translation directions the match pins (0-2)
+
+
+@dataclasses.dataclass
 class _Plan:
     points: NDArray[np.float64]  # (K, 2) in the current node's frame [m]
     length_m: float
@@ -793,7 +803,7 @@ class Explorer:
 
     def _track_on_map(
         self, anchor: int, cloud: NDArray[np.float64], guess: NDArray[np.float64]
-    ) -> sm.MatchResult | None:
+    ) -> PinnedMatch | None:
         """Localization's match on ``anchor``'s map (``_match_on_map``, tracking).
 
         Within ``max_tracking_*`` of ``guess`` a match is accepted as it is. A larger one, up to
@@ -856,7 +866,7 @@ class Explorer:
         *,
         tracking: bool,
         tolerances: tuple[float, float] | None = None,
-    ) -> sm.MatchResult | None:
+    ) -> PinnedMatch | None:
         """Match ``cloud`` against the walls of ``anchor``'s local map near ``guess``.
 
         ``guess`` and the result's transform are robot poses in ``anchor``'s frame. The reference
@@ -1311,7 +1321,7 @@ class Explorer:
 
     def _match(
         self, node: int, cloud: NDArray[np.float64], guess: NDArray[np.float64]
-    ) -> sm.MatchResult | None:
+    ) -> PinnedMatch | None:
         """Loop-closing match of ``cloud`` against ``node``'s stored cloud (see _match_points)."""
         reference = self.tree.nodes[node].cloud
         if reference is None:
@@ -1328,7 +1338,7 @@ class Explorer:
         known: tuple[LocalGrid, NDArray[np.bool_], NDArray[np.float64]] | None = None,
         faces: bool | None = None,
         tolerances: tuple[float, float] | None = None,
-    ) -> sm.MatchResult | None:
+    ) -> PinnedMatch | None:
         """ICP of ``cloud`` against ``reference`` from ``guess``; the result if accepted.
 
         With ``known = (grid, known_mask, grid_pose)`` (a map, which cells it knows, and its pose
@@ -1389,8 +1399,9 @@ class Explorer:
             guess, np.asarray(result.transform, dtype=float), cloud, reference,
             lc.correspondence_distance, reference_tree=tree,
         )
-        return dataclasses.replace(result, transform=pinned, matching_ratio=ratio,
-                                   raw_transform=result.transform, pinned_directions=directions)
+        fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+        return PinnedMatch(**(fields | {'transform': pinned, 'matching_ratio': ratio}),
+                           raw_transform=result.transform, pinned_directions=directions)
 
     def _detect_accidental(self, node: int, prev: int | None) -> LoopClosure | None:
         """Accidental loop closing: histogram candidates (eqs. 1, 2), ICP and ratio (eq. 3)."""

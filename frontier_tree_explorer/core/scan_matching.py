@@ -63,11 +63,6 @@ class MatchResult:
     rotation_guess: float  # heading guess from the histograms [rad] (theta or theta + pi)
     candidates_tried: int  # number of start poses refined by ICP
     rmse: float  # RMS distance of the corresponding point pairs [m] (nan if none)
-    # set by ``explorer.Explorer._match_points``: ICP's answer before the correction was kept
-    # to the directions the match pins down (``explorer.constrained_correction``), and how
-    # many it pins (None and 2 when not set)
-    raw_transform: FloatArray | None = None
-    pinned_directions: int = 2
 
 
 # --------------------------------------------------------------------------------------------
