@@ -53,7 +53,7 @@ def sample_map(map_arg: str, pairs: int, rng: np.random.Generator) -> tuple[list
     sim = Simulator(gt, config, (*gt.cell_to_world(free[0])[0], 0.0))
 
     def histogram(xy: np.ndarray, heading: float) -> np.ndarray:
-        sim._x, sim._y, sim._th = float(xy[0]), float(xy[1]), heading  # teleport: scans only
+        sim.place((float(xy[0]), float(xy[1]), heading))
         return sm.direction_histogram(observe(sim, config).cloud)
 
     def random_place() -> np.ndarray:

@@ -100,6 +100,20 @@ class Simulator:
         """The robot's true pose in the world ``(3,)`` [m, m, rad]."""
         return np.array([self._x, self._y, self._th])
 
+    def place(self, pose: ArrayLike) -> None:
+        """Put the robot at ``pose`` (3,) in the world [m, m, rad] at once, to take scans there.
+
+        Odometry, time and the distance travelled stay as they were: a calibration that samples
+        scans at many poses of one map (``bench/calibrate_histogram_gate.py``) reuses one
+        simulator instead of building the map's clearance and wall tables for each pose.
+        ``PlanningError`` if the robot does not fit there.
+        """
+        x, y, th = (float(v) for v in as_pose(pose))
+        if self._wall_distance(x, y) < self._radius:
+            msg = f'pose {[x, y, th]} is in collision on map {self.gt.name!r}'
+            raise PlanningError(msg)
+        self._x, self._y, self._th = x, y, th
+
     @property
     def odom_pose(self) -> NDArray[np.float64]:
         """The robot's pose in the odometry frame ``(3,)`` (noisy if ``sim.odometry_noise``)."""

@@ -313,3 +313,18 @@ def test_follow_random_goal_in_a_room(x: float, y: float, th: float, gx: float, 
     result = sim.follow_path(np.array([[0.0, 0.0], goal_odom]))
     assert result.reached and not result.collided
     assert np.hypot(sim.true_pose[0] - gx, sim.true_pose[1] - gy) < 0.15
+
+
+def test_place_moves_the_scans_and_not_the_odometry() -> None:
+    gt = room(4.0, 4.0)
+    sim = Simulator(gt, config(), [0.0, 0.0, 0.0])
+    sim.place([1.0, 0.5, math.pi / 2])
+    assert np.array_equal(sim.true_pose, [1.0, 0.5, math.pi / 2])
+    assert np.array_equal(sim.odom_pose, np.zeros(3))
+    assert sim.time == 0.0
+    # the front scanner now looks along +y: 1.5 m to the wall, less its mount offset
+    assert sim.scan('front').ranges[len(sim.scan('front').ranges) // 2] == pytest.approx(
+        1.5 - 0.13, abs=2e-3)
+    with pytest.raises(PlanningError, match='in collision'):
+        sim.place([1.95, 0.0, 0.0])
+    assert np.array_equal(sim.true_pose, [1.0, 0.5, math.pi / 2])
