@@ -32,7 +32,7 @@ from frontier_tree_explorer.core import processes
 from frontier_tree_explorer.core.config import ExplorerConfig
 from frontier_tree_explorer.core.explorer import Decision, Explorer, Observation
 from frontier_tree_explorer.core.geometry import as_pose, compose, relative, wrap_angle
-from frontier_tree_explorer.core.grid import LocalGrid
+from frontier_tree_explorer.core.grid import FREE, LocalGrid
 from frontier_tree_explorer.core.scan import PoseInterpolator, merge_scans
 from frontier_tree_explorer.sim import metrics
 from frontier_tree_explorer.sim.maps import GroundTruthMap
@@ -116,6 +116,31 @@ class RunResult:
         )
         return _coverage(self.explorer, self.config, self.ground_truth,
                          compose(self.start_pose, fit), self.mappable)
+
+
+    def missed_cells(self, *, at_true_poses: bool = False) -> NDArray[np.bool_]:
+        """The ``(rows, cols)`` ground-truth cells ``coverage`` counts that the final map does
+        not call free: those it misses (one minus their share of the counted cells is the
+        coverage), or with ``at_true_poses`` those the same scans drawn at their true poses
+        miss (``true_pose_coverage``; all False for the nearest-frontier baseline). Where a run
+        loses its coverage: a room never entered shows in both, a wall drawn a cell off only in
+        the first (``bench/missed_cells.py`` draws them).
+        """
+        if self.ground_truth is None or self.config is None or self.mappable is None:
+            msg = "missed_cells needs the run's ground truth, configuration and mappable cells"
+            raise ValueError(msg)
+        gt, config = self.ground_truth, self.config
+        counted = self.mappable & gt.free
+        if at_true_poses:
+            if config.explore.strategy == 'nearest' or not self.scan_truth:
+                return np.zeros(gt.shape, dtype=bool)
+            poses = {n: relative(self.start_pose, p) for n, p in self.scan_truth.items()}
+        else:
+            poses = None
+        scored = _scored_map(self.explorer, gt, self.start_pose, poses)
+        states = metrics.states_on_ground_truth(scored, np.zeros(3), gt,
+                                                config.grid.free_probability)
+        return counted & (states != FREE)
 
 
 def observe(sim: Simulator, config: ExplorerConfig) -> Observation:

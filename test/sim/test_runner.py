@@ -262,6 +262,23 @@ def test_the_fitted_coverage_scores_the_maps_shape_not_where_its_frame_was_put()
     assert result.fitted_coverage >= result.summary['coverage'] - 0.002
 
 
+def test_the_missed_cells_are_what_the_coverage_does_not_count() -> None:
+    gt = load_map('small_room')
+    config = ExplorerConfig().replace(refine__workers=1)
+    result = run_exploration(gt, config, start_poses(gt, 10, config.robot.radius)[3])
+    counted = np.count_nonzero(result.mappable & gt.free)
+    missed = result.missed_cells()
+    at_truth = result.missed_cells(at_true_poses=True)
+    assert missed.shape == at_truth.shape == gt.shape
+    assert not (missed & ~(result.mappable & gt.free)).any()
+    assert 1 - missed.sum() / counted == pytest.approx(result.summary['coverage'])
+    assert 1 - at_truth.sum() / counted == pytest.approx(result.true_pose_coverage)
+    # the same map placed 7 cm and 0.6 degree off: a row along the walls is missed too
+    moved = dataclasses.replace(result, start_pose=compose(result.start_pose, [0.07, -0.05, 0.01]))
+    assert moved.missed_cells().sum() > missed.sum() + 0.02 * counted
+    assert np.array_equal(moved.missed_cells(at_true_poses=True), at_truth)
+
+
 @pytest.mark.parametrize('strategy', ['bfs', 'nearest'])
 def test_a_robot_that_cannot_move_stops_as_stuck(strategy: str, monkeypatch) -> None:
     """Every move refused (wheels that do not turn): the run stops 'stuck', not 'complete'.
