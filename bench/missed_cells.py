@@ -9,7 +9,7 @@ blue those it misses even with every scan drawn at its true pose (``RunResult.mi
 with the true path and the visited nodes' ids. A room never entered is blue (exploration); a
 wall-side row of red along the walls of one part of the map is a pose error there (map
 accuracy: compare the printed ``coverage, map fitted``). Printed: the coverages and the best
-rigid fit of the nodes onto their true positions (``metrics.rigid_fit``).
+rigid fit of the nodes onto their true positions (``RunResult.node_fit``).
 """
 
 from __future__ import annotations
@@ -28,8 +28,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # run from a source checkout
 
 from frontier_tree_explorer.core.config import ExplorerConfig  # noqa: E402
-from frontier_tree_explorer.core.geometry import relative  # noqa: E402
-from frontier_tree_explorer.sim import metrics  # noqa: E402
 from frontier_tree_explorer.sim.maps import load_map  # noqa: E402
 from frontier_tree_explorer.sim.runner import RunResult, run_exploration  # noqa: E402
 from frontier_tree_explorer.tools.sim_cli import resolve_start  # noqa: E402
@@ -39,11 +37,12 @@ MISSED = (0.9, 0.0, 0.0)  # red: missed by the final map
 MISSED_AT_TRUTH = (0.0, 0.2, 0.9)  # blue: missed at the true poses too
 
 
-def picture(result: RunResult, out: Path) -> None:
-    """Draw ``result``'s missed cells on its ground truth into ``out`` (PNG)."""
+def picture(
+    result: RunResult, missed: np.ndarray, at_truth: np.ndarray, out: Path
+) -> None:
+    """Draw ``result``'s ``missed`` cells and those missed ``at_truth`` (``RunResult.
+    missed_cells``) on its ground truth into ``out`` (PNG)."""
     gt = result.ground_truth
-    missed = result.missed_cells()
-    at_truth = result.missed_cells(at_true_poses=True)
     rgb = np.ones((*gt.shape, 3))
     rgb[gt.occupied] = 0.0
     rgb[result.mappable & gt.free] = COUNTED
@@ -67,16 +66,6 @@ def picture(result: RunResult, out: Path) -> None:
     plt.close(fig)
 
 
-def fit_offset(result: RunResult) -> np.ndarray:
-    """The best rigid fit (3,) of the visited nodes' estimates onto their true poses."""
-    poses = result.explorer.node_poses()
-    ids = [n for n in result.node_truth if n in poses]
-    return metrics.rigid_fit(
-        [poses[n][:2] for n in ids],
-        [relative(result.start_pose, result.node_truth[n])[:2] for n in ids],
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--map', required=True, help='MAP.yaml or a bundled map name')
@@ -92,15 +81,15 @@ def main(argv: list[str] | None = None) -> int:
         config = config.replace(sim__seed=args.seed)
     gt = load_map(args.map)
     result = run_exploration(gt, config, resolve_start(gt, config, None, args.start_index))
-    picture(result, args.out)
+    missed = result.missed_cells()
+    at_truth = result.missed_cells(at_true_poses=True)
+    picture(result, missed, at_truth, args.out)
     counted = int(np.count_nonzero(result.mappable & gt.free))
-    missed = int(np.count_nonzero(result.missed_cells()))
-    at_truth = int(np.count_nonzero(result.missed_cells(at_true_poses=True)))
     line = (f"{gt.name} {args.strategy} start {args.start_index}: coverage "
-            f"{result.summary['coverage']:.4f} ({missed} of {counted} cells missed; at the true "
-            f'poses {at_truth})')
-    if args.strategy != 'nearest':
-        fit = fit_offset(result)
+            f"{result.summary['coverage']:.4f} ({np.count_nonzero(missed)} of {counted} cells "
+            f'missed; at the true poses {np.count_nonzero(at_truth)})')
+    fit = result.node_fit
+    if fit is not None:
         line += (f', map fitted {result.fitted_coverage:.4f} (rigid fit {np.hypot(*fit[:2]):.3f}'
                  f' m, {np.degrees(fit[2]):.3f} deg)')
     print(f'{line} -> {args.out}')

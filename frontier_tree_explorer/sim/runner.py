@@ -104,19 +104,26 @@ class RunResult:
         walls 30 m away from ``coverage``; here it does not. What ``coverage`` loses beyond
         this is the map's shape.
         """
-        if self.ground_truth is None or self.config is None or self.mappable is None:
+        fit = self.node_fit
+        if (self.ground_truth is None or self.config is None or self.mappable is None
+                or fit is None):
             return float('nan')
-        poses = self.explorer.node_poses()
-        ids = [n for n in self.node_truth if n in poses]
-        if len(ids) < 2:
-            return float('nan')
-        fit = metrics.rigid_fit(
-            [poses[n][:2] for n in ids],
-            [relative(self.start_pose, self.node_truth[n])[:2] for n in ids],
-        )
         return _coverage(self.explorer, self.config, self.ground_truth,
                          compose(self.start_pose, fit), self.mappable)
 
+    @functools.cached_property
+    def node_fit(self) -> NDArray[np.float64] | None:
+        """The best rigid fit (3,) of the visited nodes' estimated positions onto their true
+        ones in the map frame (``metrics.rigid_fit``); None with fewer than two nodes (the
+        nearest-frontier baseline keeps none)."""
+        poses = self.explorer.node_poses()
+        ids = [n for n in self.node_truth if n in poses]
+        if len(ids) < 2:
+            return None
+        return metrics.rigid_fit(
+            [poses[n][:2] for n in ids],
+            [relative(self.start_pose, self.node_truth[n])[:2] for n in ids],
+        )
 
     def missed_cells(self, *, at_true_poses: bool = False) -> NDArray[np.bool_]:
         """The ``(rows, cols)`` ground-truth cells ``coverage`` counts that the final map does
@@ -131,12 +138,11 @@ class RunResult:
             raise ValueError(msg)
         gt, config = self.ground_truth, self.config
         counted = self.mappable & gt.free
+        poses = None
         if at_true_poses:
             if config.explore.strategy == 'nearest' or not self.scan_truth:
                 return np.zeros(gt.shape, dtype=bool)
-            poses = {n: relative(self.start_pose, p) for n, p in self.scan_truth.items()}
-        else:
-            poses = None
+            poses = _in_map_frame(self.start_pose, self.scan_truth)
         scored = _scored_map(self.explorer, gt, self.start_pose, poses)
         states = metrics.states_on_ground_truth(scored, np.zeros(3), gt,
                                                 config.grid.free_probability)
@@ -377,8 +383,13 @@ def _true_pose_coverage(explorer, config, gt, start, reachable, node_truth) -> f
     without nodes)."""
     if config.explore.strategy == 'nearest' or not node_truth:
         return float('nan')
-    truth = {n: relative(start, pose) for n, pose in node_truth.items()}
-    return _coverage(explorer, config, gt, start, reachable, poses=truth)
+    return _coverage(explorer, config, gt, start, reachable,
+                     poses=_in_map_frame(start, node_truth))
+
+
+def _in_map_frame(start, truth) -> dict[int, NDArray[np.float64]]:
+    """World poses (3,) of nodes and keyframes in the map frame (placed at ``start`` (3,))."""
+    return {n: relative(start, pose) for n, pose in truth.items()}
 
 
 def _online_pose_error(

@@ -81,9 +81,7 @@ class Simulator:
         self._noise = np.zeros(0)
         self._noise_i = 0
         x, y, th = (float(v) for v in self.start_pose)
-        if self._wall_distance(x, y) < self._radius:
-            msg = f'start pose {self.start_pose.tolist()} is in collision on map {gt.name!r}'
-            raise PlanningError(msg)
+        self._check_fits(x, y, th, 'start pose')
         self._x, self._y, self._th = x, y, th
         self._odx, self._ody, self._odth = 0.0, 0.0, 0.0
         self._v, self._w = 0.0, 0.0
@@ -109,10 +107,14 @@ class Simulator:
         ``PlanningError`` if the robot does not fit there.
         """
         x, y, th = (float(v) for v in as_pose(pose))
-        if self._wall_distance(x, y) < self._radius:
-            msg = f'pose {[x, y, th]} is in collision on map {self.gt.name!r}'
-            raise PlanningError(msg)
+        self._check_fits(x, y, th, 'pose')
         self._x, self._y, self._th = x, y, th
+
+    def _check_fits(self, x: float, y: float, th: float, what: str) -> None:
+        """``PlanningError`` naming ``what`` unless the robot's body fits at ``(x, y)`` [m]."""
+        if self._wall_distance(x, y) < self._radius:
+            msg = f'{what} {[x, y, th]} is in collision on map {self.gt.name!r}'
+            raise PlanningError(msg)
 
     @property
     def odom_pose(self) -> NDArray[np.float64]:
